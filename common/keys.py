@@ -1,0 +1,78 @@
+"""Every zenoh key expression relayswarm uses, built in one place (DESIGN section 6, a contract).
+
+Robots are numbered 1..N; the ground station is node 0 and has no keys of its own.
+"""
+
+from __future__ import annotations
+
+import re
+
+PREFIX = "relayswarm"
+_RUN_ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+
+
+def check_run_id(run_id: str) -> str:
+    if not _RUN_ID.match(run_id):
+        raise ValueError(
+            f"run id {run_id!r} must be 1-64 characters of letters, digits, '_', '.' or '-'"
+        )
+    return run_id
+
+
+def sensors(run: str, robot_id: int) -> str:
+    """World -> that robot only."""
+    return f"{PREFIX}/{run}/robot/{robot_id}/sensors"
+
+
+def cmd(run: str, robot_id: int) -> str:
+    """Robot -> world."""
+    return f"{PREFIX}/{run}/robot/{robot_id}/cmd"
+
+
+def telemetry(run: str, robot_id: int) -> str:
+    """Robot -> observers; never read by robots."""
+    return f"{PREFIX}/{run}/robot/{robot_id}/telemetry"
+
+
+def alive(run: str, robot_id: int) -> str:
+    """Liveliness token a robot holds while its process lives."""
+    return f"{PREFIX}/{run}/robot/{robot_id}/alive"
+
+
+def world_state(run: str) -> str:
+    """World -> observers."""
+    return f"{PREFIX}/{run}/world/state"
+
+
+def world_claim(run: str) -> str:
+    """Queryable where an agent claims a robot id and receives its controller configuration."""
+    return f"{PREFIX}/{run}/world/claim"
+
+
+def all_cmds(run: str) -> str:
+    return f"{PREFIX}/{run}/robot/*/cmd"
+
+
+def all_telemetry(run: str) -> str:
+    return f"{PREFIX}/{run}/robot/*/telemetry"
+
+
+def all_alive(run: str) -> str:
+    return f"{PREFIX}/{run}/robot/*/alive"
+
+
+def robot_id_of(key: str) -> int | None:
+    """The robot id in `relayswarm/<run>/robot/<id>/...`, or None if the key is not of that form."""
+    parts = key.split("/")
+    if len(parts) != 5 or parts[0] != PREFIX or parts[2] != "robot":
+        return None
+    try:
+        value = int(parts[3])
+    except ValueError:
+        return None
+    return value if value >= 1 else None
+
+
+def world_alive(run: str) -> str:
+    """Liveliness token the world server holds while it is up."""
+    return f"{PREFIX}/{run}/world/alive"

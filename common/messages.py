@@ -1,0 +1,343 @@
+"""Wire messages and their msgpack codec (DESIGN section 6).
+
+Every payload is a msgpack map with a schema version ``v`` and a ``type``. Decoding validates
+everything a hostile or broken peer could send (wrong types, NaN/inf, oversized arrays, unknown
+versions, ids out of range) and raises :class:`WireError` with the reason; callers count and
+drop. Floats travel as float64 so a message decodes to exactly what was encoded, which is what
+makes the zenoh and in-process transports give identical runs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+import msgpack
+
+SCHEMA_VERSION = 1
+MAX_PAYLOAD_BYTES = 1 << 20
+MAX_RAYS = 360
+MAX_NEIGHBOURS = 4096
+MAX_ROBOT_ID = 65535
+BEHAVIOUR_SETS = ("BS0", "BS1", "BS2")
+
+
+class WireError(ValueError):
+    """A payload that is not a valid message of the expected kind."""
+
+
+@dataclass(frozen=True, slots=True)
+class Observation:
+    """One robot's sensor reading for one tick: the only thing a robot learns about the world."""
+
+    tick: int
+    t: float
+    odometry: tuple[float, float, float]  # (dx, dy, dtheta) since the last reading, robot frame
+    proximity: tuple[float, ...]  # ranges of a ring of rays, ray i at angle 2*pi*i/len, metres
+    proximity_max_m: float
+    bumper: bool
+    rssi: dict[int, float]  # neighbour id -> dBm, only neighbours heard above sensitivity
+    bearing_truth: dict[int, float] | None = None  # sim-only, for the `oracle` bearing mode
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    robot: int
+    tick: int
+    linear: float  # m/s
+    angular: float  # rad/s
+
+
+@dataclass(frozen=True, slots=True)
+class Telemetry:
+    robot: int
+    tick: int
+    t: float
+    behaviour_set: str
+    behaviour: str
+    acquiescence: float
+    bearings: dict[int, float] = field(default_factory=dict)
+    rejected: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class RobotState:
+    id: int
+    x: float
+    y: float
+    theta: float
+    alive: bool
+
+
+@dataclass(frozen=True, slots=True)
+class WorldState:
+    tick: int
+    t: float
+    robots: tuple[RobotState, ...]
+    coverage_m2: float
+    connected_fraction: float
+    finished: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class Claim:
+    """The world's answer to an agent asking for a robot id."""
+
+    robot: int
+    seed: int
+    dt: float
+    controller: dict[str, Any]
+
+
+Message = Observation | Command | Telemetry | WorldState | Claim
+M = TypeVar("M", Observation, Command, Telemetry, WorldState, Claim)
+
+
+# ---------------------------------------------------------------- encoding
+
+
+def _pack(kind: str, body: dict[str, Any]) -> bytes:
+    body["v"] = SCHEMA_VERSION
+    body["type"] = kind
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def encode(msg: Message) -> bytes:
+    if isinstance(msg, Observation):
+        body: dict[str, Any] = {
+            "tick": msg.tick,
+            "t": float(msg.t),
+            "odom": [float(v) for v in msg.odometry],
+            "prox": [float(v) for v in msg.proximity],
+            "prox_max": float(msg.proximity_max_m),
+            "bumper": bool(msg.bumper),
+            "rssi": {int(k): float(v) for k, v in msg.rssi.items()},
+        }
+        if msg.bearing_truth is not None:
+            body["bearing_truth"] = {int(k): float(v) for k, v in msg.bearing_truth.items()}
+        return _pack("obs", body)
+    if isinstance(msg, Command):
+        return _pack(
+            "cmd",
+            {"robot": msg.robot, "tick": msg.tick, "lin": float(msg.linear), "ang": float(msg.angular)},
+        )
+    if isinstance(msg, Telemetry):
+        return _pack(
+            "tel",
+            {
+                "robot": msg.robot,
+                "tick": msg.tick,
+                "t": float(msg.t),
+                "bs": msg.behaviour_set,
+                "beh": msg.behaviour,
+                "acq": float(msg.acquiescence),
+                "bearings": {int(k): float(v) for k, v in msg.bearings.items()},
+                "rejected": int(msg.rejected),
+            },
+        )
+    if isinstance(msg, WorldState):
+        return _pack(
+            "state",
+            {
+                "tick": msg.tick,
+                "t": float(msg.t),
+                "robots": [[r.id, float(r.x), float(r.y), float(r.theta), bool(r.alive)] for r in msg.robots],
+                "coverage": float(msg.coverage_m2),
+                "connected": float(msg.connected_fraction),
+                "finished": bool(msg.finished),
+            },
+        )
+    if isinstance(msg, Claim):
+        return _pack(
+            "claim",
+            {"robot": msg.robot, "seed": msg.seed, "dt": float(msg.dt), "controller": msg.controller},
+        )
+    raise TypeError(f"not a relayswarm message: {type(msg).__name__}")
+
+
+# ---------------------------------------------------------------- decoding
+
+
+def _int(body: dict[str, Any], key: str, lo: int = 0, hi: int = 2**62) -> int:
+    value = body.get(key)
+    if type(value) is not int:
+        raise WireError(f"field {key!r} must be an integer, got {type(value).__name__}")
+    if not lo <= value <= hi:
+        raise WireError(f"field {key!r}={value} is out of range [{lo}, {hi}]")
+    return value
+
+
+def _float(body: dict[str, Any], key: str, lo: float = -math.inf, hi: float = math.inf) -> float:
+    return _as_float(body.get(key), key, lo, hi)
+
+
+def _as_float(value: Any, what: str, lo: float = -math.inf, hi: float = math.inf) -> float:
+    if type(value) not in (float, int):
+        raise WireError(f"{what!r} must be a number, got {type(value).__name__}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise WireError(f"{what!r} must be finite, got {value}")
+    if not lo <= value <= hi:
+        raise WireError(f"{what!r}={value} is out of range [{lo}, {hi}]")
+    return value
+
+
+def _bool(body: dict[str, Any], key: str) -> bool:
+    value = body.get(key)
+    if type(value) is not bool:
+        raise WireError(f"field {key!r} must be a boolean, got {type(value).__name__}")
+    return value
+
+
+def _str(body: dict[str, Any], key: str, max_len: int = 64) -> str:
+    value = body.get(key)
+    if type(value) is not str or len(value) > max_len:
+        raise WireError(f"field {key!r} must be a string of at most {max_len} characters")
+    return value
+
+
+def _floats(body: dict[str, Any], key: str, max_len: int, lo: float = -math.inf) -> tuple[float, ...]:
+    value = body.get(key)
+    if type(value) is not list:
+        raise WireError(f"field {key!r} must be an array, got {type(value).__name__}")
+    if len(value) > max_len:
+        raise WireError(f"field {key!r} has {len(value)} entries, more than {max_len}")
+    return tuple(_as_float(v, key, lo) for v in value)
+
+
+def _id_map(body: dict[str, Any], key: str, lo: float = -math.inf, hi: float = math.inf) -> dict[int, float]:
+    value = body.get(key)
+    if type(value) is not dict:
+        raise WireError(f"field {key!r} must be a map, got {type(value).__name__}")
+    if len(value) > MAX_NEIGHBOURS:
+        raise WireError(f"field {key!r} has {len(value)} entries, more than {MAX_NEIGHBOURS}")
+    out: dict[int, float] = {}
+    for k, v in value.items():
+        if type(k) is not int or not 0 <= k <= MAX_ROBOT_ID:
+            raise WireError(f"field {key!r} has a key {k!r} that is not a node id in [0, {MAX_ROBOT_ID}]")
+        out[k] = _as_float(v, f"{key}[{k}]", lo, hi)
+    return out
+
+
+def _unpack(payload: bytes | bytearray | memoryview) -> dict[str, Any]:
+    if len(payload) == 0:
+        raise WireError("empty payload")
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise WireError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    try:
+        body = msgpack.unpackb(
+            payload,
+            raw=False,
+            strict_map_key=False,
+            max_array_len=MAX_NEIGHBOURS,
+            max_map_len=MAX_NEIGHBOURS,
+            max_str_len=1 << 16,
+            max_bin_len=1 << 16,
+        )
+    except Exception as exc:  # msgpack raises a zoo of exception types on garbage
+        raise WireError(f"not msgpack: {type(exc).__name__}: {exc}") from None
+    if type(body) is not dict:
+        raise WireError(f"payload must be a msgpack map, got {type(body).__name__}")
+    version = body.get("v")
+    if version != SCHEMA_VERSION:
+        raise WireError(f"unknown schema version {version!r} (this build speaks {SCHEMA_VERSION})")
+    return body
+
+
+def _decode_observation(b: dict[str, Any]) -> Observation:
+    odom = _floats(b, "odom", 3)
+    if len(odom) != 3:
+        raise WireError("field 'odom' must have exactly 3 entries (dx, dy, dtheta)")
+    truth = b.get("bearing_truth")
+    return Observation(
+        tick=_int(b, "tick"),
+        t=_float(b, "t", 0.0),
+        odometry=(odom[0], odom[1], odom[2]),
+        proximity=_floats(b, "prox", MAX_RAYS, 0.0),
+        proximity_max_m=_float(b, "prox_max", 0.0),
+        bumper=_bool(b, "bumper"),
+        rssi=_id_map(b, "rssi", -400.0, 100.0),
+        bearing_truth=None if truth is None else _id_map(b, "bearing_truth", -10.0, 10.0),
+    )
+
+
+def _decode_command(b: dict[str, Any]) -> Command:
+    return Command(
+        robot=_int(b, "robot", 1, MAX_ROBOT_ID),
+        tick=_int(b, "tick"),
+        linear=_float(b, "lin", -100.0, 100.0),
+        angular=_float(b, "ang", -100.0, 100.0),
+    )
+
+
+def _decode_telemetry(b: dict[str, Any]) -> Telemetry:
+    bs = _str(b, "bs")
+    if bs not in BEHAVIOUR_SETS:
+        raise WireError(f"field 'bs'={bs!r} is not one of {BEHAVIOUR_SETS}")
+    return Telemetry(
+        robot=_int(b, "robot", 1, MAX_ROBOT_ID),
+        tick=_int(b, "tick"),
+        t=_float(b, "t", 0.0),
+        behaviour_set=bs,
+        behaviour=_str(b, "beh"),
+        acquiescence=_float(b, "acq"),
+        bearings=_id_map(b, "bearings", -10.0, 10.0),
+        rejected=_int(b, "rejected"),
+    )
+
+
+def _decode_state(b: dict[str, Any]) -> WorldState:
+    rows = b.get("robots")
+    if type(rows) is not list:
+        raise WireError("field 'robots' must be an array")
+    robots = []
+    for row in rows:
+        if type(row) is not list or len(row) != 5:
+            raise WireError("each entry of 'robots' must be [id, x, y, theta, alive]")
+        rid, x, y, th, alive = row
+        if type(rid) is not int or type(alive) is not bool:
+            raise WireError("robot entry has a bad id or alive flag")
+        robots.append(RobotState(rid, _as_float(x, "x"), _as_float(y, "y"), _as_float(th, "theta"), alive))
+    return WorldState(
+        tick=_int(b, "tick"),
+        t=_float(b, "t", 0.0),
+        robots=tuple(robots),
+        coverage_m2=_float(b, "coverage", 0.0),
+        connected_fraction=_float(b, "connected", 0.0, 1.0),
+        finished=_bool(b, "finished"),
+    )
+
+
+def _decode_claim(b: dict[str, Any]) -> Claim:
+    controller = b.get("controller")
+    if type(controller) is not dict:
+        raise WireError("field 'controller' must be a map")
+    return Claim(
+        robot=_int(b, "robot", 1, MAX_ROBOT_ID),
+        seed=_int(b, "seed"),
+        dt=_float(b, "dt", 1e-4, 10.0),
+        controller=controller,
+    )
+
+
+_DECODERS = {
+    "obs": (Observation, _decode_observation),
+    "cmd": (Command, _decode_command),
+    "tel": (Telemetry, _decode_telemetry),
+    "state": (WorldState, _decode_state),
+    "claim": (Claim, _decode_claim),
+}
+
+
+def decode(payload: bytes | bytearray | memoryview, expected: type[M]) -> M:
+    """Decode a payload that must be a message of type `expected`; raise WireError otherwise."""
+    body = _unpack(payload)
+    kind = body.get("type")
+    entry = _DECODERS.get(kind) if isinstance(kind, str) else None
+    if entry is None:
+        raise WireError(f"unknown message type {kind!r}")
+    cls, decoder = entry
+    if cls is not expected:
+        raise WireError(f"expected a {expected.__name__} message, got type {kind!r}")
+    return decoder(body)  # type: ignore[return-value]

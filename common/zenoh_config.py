@@ -1,0 +1,69 @@
+"""Build zenoh session configurations from explicit, validated settings.
+
+Tests and the launcher always use explicit ``tcp/127.0.0.1:<port>`` endpoints with multicast
+scouting off (it does not cross docker networks and is noisy on shared machines). Agents
+disable gossip too, so twenty robots do not mesh with one another: each talks to the world
+(or a router) only.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import socket
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/.+$")
+
+Mode = Literal["peer", "client", "router"]
+
+
+def check_endpoint(endpoint: str) -> str:
+    if not _ENDPOINT.match(endpoint):
+        raise ValueError(f"zenoh endpoint {endpoint!r} must look like tcp/127.0.0.1:7447")
+    return endpoint
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """A port free right now on host (for explicit loopback endpoints in runs and tests)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    mode: Mode = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+    gossip: bool = True
+    config_file: Path | None = None
+    extra: dict[str, object] = field(default_factory=dict)  # json5 path -> value, applied last
+
+    def __post_init__(self) -> None:
+        for e in (*self.listen, *self.connect):
+            check_endpoint(e)
+
+    def to_config(self):  # -> zenoh.Config; zenoh imported here so importing this module stays cheap
+        import zenoh
+
+        if self.config_file is not None:
+            if not self.config_file.is_file():
+                raise ValueError(f"zenoh config file {self.config_file} does not exist")
+            conf = zenoh.Config.from_file(str(self.config_file))
+        else:
+            conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps(self.mode))
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        if not self.gossip:
+            conf.insert_json5("scouting/gossip/enabled", "false")
+        if self.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        if self.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        for path, value in self.extra.items():
+            conf.insert_json5(path, json.dumps(value))
+        return conf
