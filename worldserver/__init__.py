@@ -1,0 +1,1 @@
+"""The world simulator: map, motion, radio, sensors and metrics, with transport kept at the edge."""
