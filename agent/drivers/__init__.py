@@ -1,0 +1,1 @@
+"""Driver implementations: `sim` talks to the relayswarm world server over zenoh."""

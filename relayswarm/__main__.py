@@ -1,0 +1,3 @@
+from relayswarm.cli import main
+
+main()

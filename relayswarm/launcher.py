@@ -1,0 +1,152 @@
+"""`relayswarm run` over zenoh: one world-server process and one OS process per robot.
+
+The launcher validates everything first (a bad option never starts a process), starts the
+world, waits for it to listen, starts N agents that each open their own zenoh session after
+they start, shows progress from the world-state stream, and collects result.json. Every
+child is stopped on every way out.
+"""
+
+from __future__ import annotations
+
+import queue
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from common import keys
+from common.messages import WireError, WorldState, decode
+from common.scenario import Scenario
+from common.zenoh_config import ZenohSettings, free_tcp_port
+from relayswarm.processes import ProcessGroup
+from relayswarm.runconfig import RunOptions
+
+LAUNCHED_AT_ENV = "RELAYSWARM_LAUNCHED_AT"
+
+
+class RunFailed(RuntimeError):
+    """A child process failed: the message says which and quotes its log."""
+
+
+def _tail(path: Path, lines: int = 15) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+    except OSError:
+        return "(no log)"
+
+
+def _open_client(endpoint: str, world_proc: Any, world_log: Path, timeout_s: float = 30.0) -> Any:
+    import zenoh
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if world_proc.poll() is not None:
+            raise RunFailed(f"the world server exited with status {world_proc.returncode}:\n{_tail(world_log)}")
+        try:
+            return zenoh.open(ZenohSettings(mode="client", connect=(endpoint,)).to_config())
+        except zenoh.ZError:
+            if time.monotonic() > deadline:
+                raise RunFailed(f"the world server did not listen on {endpoint} within {timeout_s:.0f} s") from None
+            time.sleep(0.1)
+
+
+def _wait_world_token(session: Any, run_id: str, world_proc: Any, world_log: Path, timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if world_proc.poll() is not None:
+            raise RunFailed(f"the world server exited with status {world_proc.returncode}:\n{_tail(world_log)}")
+        if any(r.ok is not None for r in session.liveliness().get(keys.world_alive(run_id), timeout=1.0)):
+            return
+        time.sleep(0.05)
+    raise RunFailed(f"the world server did not come up within {timeout_s:.0f} s:\n{_tail(world_log)}")
+
+
+def run_zenoh(
+    opts: RunOptions,
+    scenario: Scenario,
+    out_dir: Path,
+    run_id: str,
+    listen: tuple[str, ...] = (),
+    connect: tuple[str, ...] = (),
+    console: Console | None = None,
+) -> dict[str, Any]:
+    import json
+
+    console = console or Console(stderr=True)
+    world_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    group = ProcessGroup(out_dir / "logs")
+    session = None
+    launched_at = time.time()
+    try:
+        args = ["world", *opts.as_args(), "--run-id", run_id, "--listen", world_ep, "--expect", str(scenario.robots),
+                "--out", str(out_dir)]
+        for e in listen:
+            args += ["--listen", e]
+        for e in connect:
+            args += ["--connect", e]
+        world = group.spawn("world", None, args, env={LAUNCHED_AT_ENV: repr(launched_at)})
+        session = _open_client(world_ep, world.proc, world.log)
+        _wait_world_token(session, run_id, world.proc, world.log)
+        for rid in range(1, scenario.robots + 1):
+            group.spawn("agent", rid, ["agent", "--run-id", run_id, "--connect", world_ep, "--robot-id", str(rid)])
+        states: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+        sub = session.declare_subscriber(keys.world_state(run_id), lambda s: states.put(s.payload.to_bytes()))
+        _follow(world, group, states, scenario, console)
+        sub.undeclare()
+        if world.proc.returncode != 0:
+            raise RunFailed(f"the world server exited with status {world.proc.returncode}:\n{_tail(world.log)}")
+        result_path = out_dir / "result.json"
+        result = json.loads(result_path.read_text())
+        result["processes"] = group.records()
+        from relayswarm.report import write_result
+
+        write_result(out_dir, result)
+        return result
+    finally:
+        if session is not None:
+            session.close()
+        group.stop_all()
+
+
+def _follow(world: Any, group: ProcessGroup, states: queue.SimpleQueue[bytes], sc: Scenario, console: Console) -> None:
+    """Show progress until the world process exits; note agents that die on their own."""
+    reported_dead: set[int] = set()
+    started = False
+    interactive = console.is_terminal
+    columns = (
+        TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[status]}"), TimeElapsedColumn(),
+    )
+    last_print = 0.0
+    with Progress(*columns, console=console, disable=not interactive) as progress:
+        task = progress.add_task("waiting for robots", total=sc.max_time_s, status="")
+        while world.proc.poll() is None:
+            state: WorldState | None = None
+            try:
+                payload = states.get(timeout=0.2)
+                while True:
+                    try:
+                        payload = states.get_nowait()
+                    except queue.Empty:
+                        break
+                state = decode(payload, WorldState)
+            except (queue.Empty, WireError):
+                pass
+            if state is not None:
+                status = f"t={state.t:7.0f} s  coverage {state.coverage_m2:9,.0f} m²  connected {100 * state.connected_fraction:3.0f} %"
+                progress.update(task, completed=state.t, description="deploying", status=status)
+                if not interactive and time.monotonic() - last_print > 10.0:
+                    console.print(status)
+                    last_print = time.monotonic()
+            if state is not None:
+                started = True
+            for c in group.children:
+                if c.role == "agent" and c.proc.poll() is not None and not started:
+                    raise RunFailed(f"robot {c.robot_id}'s process exited before the run began "
+                                    f"(status {c.proc.returncode}):\n{_tail(c.log)}")
+                if c.role == "agent" and c.proc.poll() is not None and c.robot_id not in reported_dead:
+                    reported_dead.add(c.robot_id or 0)
+                    console.print(f"robot {c.robot_id}'s process exited (status {c.proc.returncode})")
+    sys.stderr.flush()

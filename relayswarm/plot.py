@@ -1,0 +1,70 @@
+"""final.png: the map, coverage discs, links and robots coloured by behaviour set (paper Fig. 4/6)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from worldserver.maps import MapModel
+
+SET_COLOURS = {"BS0": "tab:red", "BS1": "tab:blue", "BS2": "tab:orange", "dead": "black"}
+
+
+def plot_final(
+    path: Path,
+    world_map: MapModel,
+    positions: np.ndarray,
+    alive: np.ndarray,
+    links: np.ndarray,
+    range_m: float,
+    behaviour_sets: Mapping[int, str],
+    title: str,
+) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+    from matplotlib.patches import Polygon as MplPolygon
+
+    xmin, ymin, xmax, ymax = _extent(world_map, positions, range_m)
+    width = 11.0
+    height = max(3.5, min(11.0, width * (ymax - ymin) / max(xmax - xmin, 1e-6) + 1.0))
+    fig, ax = plt.subplots(figsize=(width, height), dpi=110)
+    for i in np.flatnonzero(alive):
+        ax.add_patch(Circle(positions[i], range_m, color="tab:green", alpha=0.06, lw=0))
+    if world_map.boundary is not None:
+        ax.add_patch(MplPolygon(np.asarray(world_map.boundary.exterior.coords), fill=False, lw=1.5, ec="black"))
+    for solid in world_map.solids:
+        colour = "dimgray" if solid.kind == "wall" else "saddlebrown"
+        ax.add_patch(MplPolygon(np.asarray(solid.footprint.exterior.coords), fc=colour, ec=colour, lw=0.5))
+    ii, jj = np.nonzero(np.triu(links, 1))
+    for i, j in zip(ii, jj, strict=True):
+        ax.plot(*positions[[i, j]].T, color="tab:purple", lw=0.7, alpha=0.6)
+    ax.plot(*positions[0], marker="s", ms=10, color="black", label="ground station", ls="none")
+    for name, colour in SET_COLOURS.items():
+        ids = [i for i in range(1, len(positions)) if behaviour_sets.get(i, "BS1" if alive[i] else "dead") == name]
+        if ids:
+            ax.plot(*positions[ids].T, "o", ms=6, color=colour, ls="none", label=name, mec="white", mew=0.5)
+    ax.set_xlim(xmin, xmax)
+    ax.set_ylim(ymin, ymax)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title, fontsize=10)
+    ax.legend(loc="upper right", fontsize=8, framealpha=0.8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _extent(world_map: MapModel, positions: np.ndarray, range_m: float) -> tuple[float, float, float, float]:
+    if world_map.boundary is not None:
+        xmin, ymin, xmax, ymax = world_map.boundary.bounds
+        pad = 0.03 * max(xmax - xmin, ymax - ymin)
+        return xmin - pad, ymin - pad, xmax + pad, ymax + pad
+    lo = positions.min(axis=0) - range_m
+    hi = positions.max(axis=0) + range_m
+    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])

@@ -1,0 +1,68 @@
+"""Bad input on the command line: exit status 2 and one line that names the problem."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import relayswarm
+
+
+def _map(tmp: Path, features: list[dict]) -> str:
+    path = tmp / "m.geojson"
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": features}))
+    return str(path)
+
+
+def _spawn() -> dict:
+    return {"type": "Feature", "properties": {"kind": "spawn", "radius": 2.0},
+            "geometry": {"type": "Point", "coordinates": [0, 0]}}
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--robots", "0"], "--robots"),
+        (["--c", "-1"], "--c"),
+        (["--scenario", "warehouse"], "warehouse"),
+        (["--map", "/nonexistent/map.geojson"], "map.geojson"),
+        (["--bearing", "psychic"], "--bearing"),
+        (["--fail", "banana"], "--fail"),
+        (["--fail", "99@10", "--robots", "3"], "robot 99"),
+        (["--listen", "nowhere"], "endpoint"),
+        (["--run-id", "a/b"], "run id"),
+    ],
+)
+def test_bad_options_exit_2_with_one_line(args: list[str], needle: str) -> None:
+    r = relayswarm("run", "--transport", "inproc", *args, timeout=60)
+    assert r.returncode == 2, r.stderr
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, r.stderr
+    assert needle in lines[0]
+    assert "Traceback" not in r.stderr
+
+
+def test_bad_maps_exit_2(tmp_path: Path) -> None:
+    cases = {
+        "no base": [_spawn()],
+        "unknown kind": [_spawn(), {"type": "Feature", "properties": {"kind": "lava"},
+                                    "geometry": {"type": "Point", "coordinates": [0, 0]}}],
+    }
+    for needle, features in cases.items():
+        r = relayswarm("run", "--transport", "inproc", "--map", _map(tmp_path, features), timeout=60)
+        assert r.returncode == 2, (needle, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert "Traceback" not in r.stderr
+    not_json = tmp_path / "x.geojson"
+    not_json.write_text("{ this is not json")
+    r = relayswarm("run", "--transport", "inproc", "--map", str(not_json), timeout=60)
+    assert r.returncode == 2 and "JSON" in r.stderr
+
+
+def test_bad_scenario_file_exits_2(tmp_path: Path) -> None:
+    f = tmp_path / "s.toml"
+    f.write_text("robots = 3\n[controller]\nc = 0\n")
+    r = relayswarm("run", "--scenario", str(f), timeout=60)
+    assert r.returncode == 2 and "controller.c" in r.stderr

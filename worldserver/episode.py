@@ -1,0 +1,185 @@
+"""One run of the world from tick 0 to its end, independent of the transport.
+
+Both the zenoh server and the in-process transport drive an Episode the same way, in the same
+order (failures due -> observations -> commands -> step -> sample), which is what makes their
+lockstep results identical for a seed. It samples the paper's metrics once per simulated
+second, ends the run at max time or once coverage has stayed flat for the scenario's settle
+window, and assembles the `result.json` fields it owns (DESIGN section 4).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from common.scenario import Scenario
+from worldserver import metrics
+from worldserver.maps import MapModel
+from worldserver.world import World
+
+_FAIL = re.compile(r"^\s*(\d+)\s*@\s*(\d+(?:\.\d*)?|\.\d+)\s*$")
+
+
+@dataclass(frozen=True)
+class FailSpec:
+    """`--fail K@T`: kill robot K's process at simulated second T."""
+
+    robot_id: int
+    t: float
+
+
+def parse_fail(spec: str, robots: int) -> FailSpec:
+    m = _FAIL.match(spec)
+    if not m:
+        raise ValueError(f"--fail {spec!r} must be ROBOT@SECONDS, e.g. 3@120")
+    rid, t = int(m.group(1)), float(m.group(2))
+    if not 1 <= rid <= robots:
+        raise ValueError(f"--fail {spec!r}: robot {rid} does not exist (robots are 1..{robots})")
+    return FailSpec(rid, t)
+
+
+@dataclass
+class Sample:
+    t: float
+    coverage_m2: float
+    connected_fraction: float
+
+
+@dataclass
+class Episode:
+    world: World
+    scenario: Scenario
+    map: MapModel
+    max_time_s: float
+    failures: list[FailSpec] = field(default_factory=list)
+    sample_every_s: float = 1.0
+    samples: list[Sample] = field(default_factory=list)
+    behaviour_sets: dict[int, str] = field(default_factory=dict)
+    died: list[dict[str, Any]] = field(default_factory=list)
+    late_commands: int = 0
+    rejected_messages: int = 0
+    settled: bool = False
+
+    def __post_init__(self) -> None:
+        self._pending_failures = sorted(self.failures, key=lambda f: f.t)
+        self._next_sample_t = 0.0
+        self._initial: Sample | None = None
+        self.sample()
+
+    # ------------------------------------------------------------ schedule
+
+    def due_failures(self) -> list[FailSpec]:
+        """Failures whose time has come; each is returned once."""
+        due = [f for f in self._pending_failures if f.t <= self.world.t + 1e-9]
+        self._pending_failures = [f for f in self._pending_failures if f not in due]
+        return due
+
+    def robot_died(self, robot_id: int, scheduled_t: float | None = None) -> None:
+        """Mark a robot dead in the world and record when it died and when we noticed."""
+        if not self.world.alive[robot_id]:
+            return
+        self.world.kill(robot_id)
+        t_died = self.world.t if scheduled_t is None else scheduled_t
+        self.died.append(
+            {
+                "robot_id": robot_id,
+                "t": round(t_died, 6),
+                "detected_after_s": round(self.world.t - t_died, 6),
+            }
+        )
+
+    # ------------------------------------------------------------ sampling
+
+    def sample(self) -> Sample:
+        w = self.world
+        alive = np.flatnonzero(w.alive)
+        coverage = metrics.coverage_m2(
+            w.positions[alive], self.scenario.radio.range_m, self.map.boundary
+        )
+        graph = metrics.link_graph(w.link_matrix(), w.alive)
+        robots_alive = [int(i) for i in alive if i != 0]
+        s = Sample(w.t, coverage, metrics.connected_to_base_fraction(graph, robots_alive))
+        self.samples.append(s)
+        if self._initial is None:
+            self._initial = s
+        self._next_sample_t = w.t + self.sample_every_s - 1e-9
+        return s
+
+    def after_step(self) -> None:
+        if self.world.t >= self._next_sample_t:
+            self.sample()
+            self.settled = self._is_settled()
+
+    def _is_settled(self) -> bool:
+        sc = self.scenario
+        t = self.world.t
+        if t < max(sc.min_time_s, sc.settle_window_s):
+            return False
+        window = [s.coverage_m2 for s in self.samples if s.t >= t - sc.settle_window_s]
+        top = max(window)
+        return top > 0 and (top - min(window)) / top <= sc.settle_tolerance
+
+    @property
+    def latest(self) -> Sample:
+        return self.samples[-1]
+
+    def finished(self) -> bool:
+        return self.settled or self.world.t >= self.max_time_s - 1e-9
+
+    # ------------------------------------------------------------ result
+
+    def result(self) -> dict[str, Any]:
+        w = self.world
+        sc = self.scenario
+        final = self.sample() if self.samples[-1].t < w.t else self.samples[-1]
+        summary = metrics.summary(w, self.map.boundary, sc.radio.range_m)
+        times = np.array([s.t for s in self.samples])
+        cover = np.array([s.coverage_m2 for s in self.samples])
+        robots_final = [
+            {
+                "id": r.id,
+                "x": round(r.x, 6),
+                "y": round(r.y, 6),
+                "theta": round(r.theta, 6),
+                "alive": r.alive,
+                "behaviour_set": self.behaviour_sets.get(r.id, "BS1") if r.alive else "dead",
+            }
+            for r in w.robot_states()
+        ]
+        assert self._initial is not None
+        return {
+            "scenario": sc.name,
+            "map": self.map.name,
+            "robots": sc.robots,
+            "c": sc.controller.c,
+            "bs2": sc.controller.bs2,
+            "bearing": sc.controller.bearing,
+            "closest_rule": sc.controller.closest_rule,
+            "seed": sc.seed,
+            "mode": sc.mode,
+            "dt_s": sc.dt_s,
+            "ticks": w.tick,
+            "sim_time_s": round(w.t, 6),
+            "settled": self.settled,
+            "initial_coverage_m2": round(self._initial.coverage_m2, 3),
+            "coverage_m2": round(final.coverage_m2, 3),
+            "connected_coverage_m2": round(summary["connected_coverage_m2"], 3),
+            "coverage_fraction": summary["coverage_fraction"],
+            "min_degree": summary["min_degree"],
+            "mean_degree": summary["mean_degree"],
+            "connected_to_base_fraction": summary["connected_to_base_fraction"],
+            "biconnected": summary["biconnected"],
+            "deploy_time_s": round(metrics.deploy_time_s(times, cover, 0.95), 3),
+            "distance_travelled_m": round(float(w.distance_travelled.sum()), 3),
+            "robots_final": robots_final,
+            "rejected_messages": self.rejected_messages,
+            "late_commands": self.late_commands,
+            "failures": self.died,
+            "coverage_series": [
+                [round(s.t, 3), round(s.coverage_m2, 3), round(s.connected_fraction, 4)]
+                for s in self.samples
+            ],
+        }

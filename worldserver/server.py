@@ -1,0 +1,293 @@
+"""Binds an Episode to zenoh: the world server process (DESIGN sections 1 and 6).
+
+Each tick it publishes every live robot's observation on that robot's own sensor key, then
+(lockstep) waits for every live robot's command for that tick, with a bounded wait; a robot
+still silent after ``lockstep_timeout_s`` gets zero velocity for that tick and is counted late.
+Observations are re-sent every ``RESEND_S`` to robots that have not answered, and the agents
+answer a repeated tick with the same command, so a lost message costs time, never correctness.
+
+Zenoh callbacks only enqueue raw bytes; all decoding, counting and zenoh calls happen in this
+loop. Anything malformed, spoofed (a command whose robot field is not the key's robot) or
+unexpected is counted in ``rejected_messages`` and dropped.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from common import keys
+from common.messages import Claim, Command, Telemetry, WireError, WorldState, decode, encode
+from common.zenoh_config import ZenohSettings
+from worldserver.episode import Episode
+
+RESEND_S = 0.5
+STATE_EVERY_S = 1.0  # simulated seconds between world-state messages
+
+
+class StartupError(RuntimeError):
+    """Not enough robots showed up before tick 0."""
+
+
+@dataclass
+class _Robot:
+    claimed_at: float
+    pid: int | None = None
+    present: bool = False
+
+
+@dataclass
+class WorldServer:
+    episode: Episode
+    run_id: str
+    settings: ZenohSettings
+    stop_requested: Callable[[], bool] = lambda: False
+    on_state: Callable[[WorldState], None] | None = None
+    robots: dict[int, _Robot] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        keys.check_run_id(self.run_id)
+        self._inbox: queue.SimpleQueue[tuple[str, str, Any]] = queue.SimpleQueue()
+        self._session: Any = None
+        self._entities: list[Any] = []
+        self._sensor_pubs: dict[int, Any] = {}
+        self._commands: dict[int, Command] = {}
+        self.tick0_wall: float | None = None
+
+    # ------------------------------------------------------------ lifecycle
+
+    def open(self) -> None:
+        import zenoh
+
+        self._zenoh = zenoh
+        s = self._session = zenoh.open(self.settings.to_config())
+        put = self._inbox.put
+        self._entities += [
+            s.declare_subscriber(
+                keys.all_cmds(self.run_id),
+                lambda x: put(("cmd", str(x.key_expr), x.payload.to_bytes())),
+            ),
+            s.declare_subscriber(
+                keys.all_telemetry(self.run_id),
+                lambda x: put(("tel", str(x.key_expr), x.payload.to_bytes())),
+            ),
+            s.liveliness().declare_subscriber(
+                keys.all_alive(self.run_id),
+                lambda x: put(("alive", str(x.key_expr), x.kind == zenoh.SampleKind.PUT)),
+                history=True,
+            ),
+        ]
+        self._claims = s.declare_queryable(keys.world_claim(self.run_id))
+        self._entities.append(self._claims)
+        self._state_pub = s.declare_publisher(keys.world_state(self.run_id))
+        self._entities.append(self._state_pub)
+        reliable = {
+            "congestion_control": zenoh.CongestionControl.BLOCK,
+            "reliability": zenoh.Reliability.RELIABLE,
+        }
+        for rid in self.episode.world.robot_ids:
+            self._sensor_pubs[rid] = s.declare_publisher(keys.sensors(self.run_id, rid), **reliable)
+        self._entities += list(self._sensor_pubs.values())
+
+    def close(self) -> None:
+        if self._session is None:
+            return
+        for e in reversed(self._entities):
+            try:
+                e.undeclare()
+            except Exception:  # noqa: BLE001 - best effort on the way out
+                pass
+        self._session.close()
+        self._session = None
+
+    # ------------------------------------------------------------ claims and presence
+
+    def _serve_claims(self) -> None:
+        while (query := self._claims.try_recv()) is not None:
+            params = query.parameters
+            pid = params.get("pid")
+            wanted = params.get("id")
+            try:
+                rid = self._assign(int(wanted) if wanted is not None else None)
+            except ValueError as err:
+                query.reply_err(str(err).encode())
+                continue
+            self.robots[rid] = _Robot(time.monotonic(), int(pid) if pid and pid.isdigit() else None)
+            sc = self.episode.scenario
+            claim = Claim(rid, sc.seed, sc.dt_s, sc.controller.model_dump(mode="json"))
+            query.reply(keys.world_claim(self.run_id), encode(claim))
+
+    def _assign(self, wanted: int | None) -> int:
+        world = self.episode.world
+        held = {
+            rid
+            for rid, r in self.robots.items()
+            if r.present or time.monotonic() - r.claimed_at < 10.0
+        }
+        if wanted is not None:
+            if wanted not in world.robot_ids:
+                raise ValueError(
+                    f"robot id {wanted} does not exist in this run (1..{len(world.robot_ids)})"
+                )
+            if wanted in held:
+                raise ValueError(f"robot id {wanted} is already claimed by a live agent")
+            if not world.alive[wanted]:
+                raise ValueError(f"robot {wanted} is dead in this run")
+            return wanted
+        for rid in world.robot_ids:
+            if rid not in held and world.alive[rid]:
+                return rid
+        raise ValueError("every robot id of this run is taken")
+
+    def _drain(self, timeout: float, tick: int | None) -> None:
+        """Handle everything that arrived; wait up to timeout for the first item."""
+        try:
+            item = self._inbox.get(timeout=timeout) if timeout > 0 else self._inbox.get_nowait()
+        except queue.Empty:
+            return
+        while True:
+            self._handle(item, tick)
+            try:
+                item = self._inbox.get_nowait()
+            except queue.Empty:
+                return
+
+    def _handle(self, item: tuple[str, str, Any], tick: int | None) -> None:
+        kind, key, payload = item
+        rid = keys.robot_id_of(key)
+        ep = self.episode
+        if rid is None or rid not in ep.world.robot_ids:
+            ep.rejected_messages += 1
+            return
+        if kind == "alive":
+            robot = self.robots.setdefault(rid, _Robot(time.monotonic()))
+            if payload:
+                robot.present = True
+            else:
+                robot.present = False
+                if self.tick0_wall is not None:
+                    ep.robot_died(rid, self._scheduled.pop(rid, None))
+            return
+        try:
+            msg = decode(payload, Command if kind == "cmd" else Telemetry)
+        except WireError:
+            ep.rejected_messages += 1
+            return
+        if msg.robot != rid:  # a robot speaking on another robot's key
+            ep.rejected_messages += 1
+            return
+        if isinstance(msg, Telemetry):
+            ep.behaviour_sets[rid] = msg.behaviour_set
+        elif tick is None or msg.tick == tick:
+            self._commands[rid] = msg
+        # a command for an older tick is a late duplicate: not an error, just ignored
+
+    def present(self) -> set[int]:
+        return {rid for rid, r in self.robots.items() if r.present}
+
+    def wait_for_robots(
+        self, expected: int, timeout_s: float, progress: Callable[[int], None] | None = None
+    ) -> None:
+        deadline = time.monotonic() + timeout_s
+        while len(self.present()) < expected:
+            if self.stop_requested():
+                raise KeyboardInterrupt
+            if time.monotonic() > deadline:
+                raise StartupError(
+                    f"only {len(self.present())} of {expected} robots arrived within {timeout_s:.0f} s"
+                )
+            self._serve_claims()
+            self._drain(0.02, None)
+            if progress:
+                progress(len(self.present()))
+
+    # ------------------------------------------------------------ the loop
+
+    def _publish_state(self, finished: bool = False) -> None:
+        ep = self.episode
+        s = ep.latest
+        state = WorldState(
+            ep.world.tick,
+            ep.world.t,
+            tuple(ep.world.robot_states()),
+            s.coverage_m2,
+            s.connected_fraction,
+            finished,
+        )
+        self._state_pub.put(encode(state))
+        if self.on_state:
+            self.on_state(state)
+
+    def _kill_due(self) -> None:
+        """--fail: SIGKILL the agent process, then (lockstep) wait until its token is gone."""
+        for f in self.episode.due_failures():
+            robot = self.robots.get(f.robot_id)
+            self._scheduled[f.robot_id] = f.t
+            if robot is None or robot.pid is None:
+                self.episode.robot_died(f.robot_id, f.t)
+                continue
+            try:
+                os.kill(robot.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            if self.episode.scenario.mode == "lockstep":
+                deadline = time.monotonic() + self.episode.scenario.lockstep_timeout_s
+                while self.episode.world.alive[f.robot_id] and time.monotonic() < deadline:
+                    self._drain(0.05, None)
+                self.episode.robot_died(f.robot_id, f.t)
+
+    def run(self) -> None:
+        """Lockstep or realtime until the episode finishes or a stop is requested."""
+        self._scheduled: dict[int, float] = {}
+        ep = self.episode
+        sc = ep.scenario
+        self.tick0_wall = time.monotonic()
+        next_state_t = 0.0
+        period = sc.dt_s / sc.realtime_factor
+        next_tick_wall = time.monotonic()
+        while not ep.finished() and not self.stop_requested():
+            self._kill_due()
+            world = ep.world
+            obs = world.observations()
+            payloads = {rid: encode(o) for rid, o in obs.items()}
+            for rid, p in payloads.items():
+                self._sensor_pubs[rid].put(p)
+            if sc.mode == "lockstep":
+                self._commands = {}
+                self._collect(payloads, world.tick)
+                commands = self._commands
+            else:
+                next_tick_wall += period
+                while (left := next_tick_wall - time.monotonic()) > 0:
+                    self._drain(left, None)
+                commands = {rid: c for rid, c in self._commands.items() if world.alive[rid]}
+            world.step(commands)
+            ep.after_step()
+            self._serve_claims()
+            if world.t >= next_state_t:
+                self._publish_state()
+                next_state_t = world.t + STATE_EVERY_S - 1e-9
+        self._publish_state(finished=True)
+
+    def _collect(self, payloads: dict[int, bytes], tick: int) -> None:
+        ep = self.episode
+        deadline = time.monotonic() + ep.scenario.lockstep_timeout_s
+        resend_at = time.monotonic() + RESEND_S
+        while True:
+            missing = [rid for rid in payloads if rid not in self._commands and ep.world.alive[rid]]
+            if not missing:
+                return
+            now = time.monotonic()
+            if now >= deadline:
+                ep.late_commands += len(missing)
+                return
+            if now >= resend_at:
+                for rid in missing:
+                    self._sensor_pubs[rid].put(payloads[rid])
+                resend_at = now + RESEND_S
+            self._drain(min(deadline, resend_at) - now, tick)
