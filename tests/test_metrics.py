@@ -1,0 +1,112 @@
+"""Metrics: coverage areas against closed forms, graph properties, deployment time, summary."""
+
+from __future__ import annotations
+
+import math
+
+import networkx as nx
+import numpy as np
+import pytest
+import shapely
+
+from common.scenario import RadioConfig, Scenario
+from worldserver import metrics
+from worldserver.maps import MapModel
+from worldserver.world import World
+
+
+def lens_area(r: float, d: float) -> float:
+    """Area of the intersection of two discs of radius r whose centres are d apart."""
+    return 2 * r * r * math.acos(d / (2 * r)) - d / 2 * math.sqrt(4 * r * r - d * d)
+
+
+def test_single_disc_is_exact() -> None:
+    assert metrics.coverage_m2(np.array([[0.0, 0.0]]), 100.0, None) == pytest.approx(
+        math.pi * 100.0**2, rel=1e-9
+    )
+
+
+def test_two_overlapping_discs() -> None:
+    r, d = 10.0, 12.0
+    expect = 2 * math.pi * r * r - lens_area(r, d)
+    got = metrics.coverage_m2(np.array([[0.0, 0.0], [d, 0.0]]), r, None)
+    assert got == pytest.approx(expect, rel=1e-3)
+
+
+def test_disc_clipped_by_a_square() -> None:
+    # a disc of radius 10 centred on a square's corner: a quarter is inside
+    square = shapely.box(0, 0, 50, 50)
+    assert metrics.coverage_m2(np.array([[0.0, 0.0]]), 10.0, square) == pytest.approx(
+        math.pi * 100 / 4, rel=1e-3
+    )
+    # centred 4 m from one side: disc minus the circular segment beyond the side
+    seg = 100 * math.acos(0.4) - 4 * math.sqrt(100 - 16)
+    got = metrics.coverage_m2(np.array([[4.0, 25.0]]), 10.0, square)
+    assert got == pytest.approx(math.pi * 100 - seg, rel=1e-3)
+    assert metrics.coverage_m2(np.zeros((0, 2)), 10.0, square) == 0.0
+
+
+def _graph(n: int, edges: list[tuple[int, int]], alive: list[int] | None = None) -> nx.Graph:
+    link = np.zeros((n, n), dtype=bool)
+    for a, b in edges:
+        link[a, b] = link[b, a] = True
+    live = np.ones(n, dtype=bool) if alive is None else np.isin(np.arange(n), alive)
+    return metrics.link_graph(link, live)
+
+
+def test_chain_has_articulation_points() -> None:
+    g = _graph(4, [(0, 1), (1, 2), (2, 3)])
+    assert set(nx.articulation_points(g)) == {1, 2}
+    assert not metrics.biconnected(g)
+    assert metrics.connected_to_base(g) == {0, 1, 2, 3}
+    assert metrics.connected_to_base_fraction(g, [1, 2, 3]) == 1.0
+    assert metrics.degrees(g, [1, 2, 3]) == (1, pytest.approx(5 / 3))
+
+
+def test_triangle_is_biconnected() -> None:
+    g = _graph(3, [(0, 1), (1, 2), (0, 2)])
+    assert metrics.biconnected(g)
+    assert metrics.degrees(g, [1, 2]) == (2, 2.0)
+
+
+def test_dead_nodes_and_islands() -> None:
+    # 0-1-2 and 3-4; node 2 dead: only 1 reaches the base
+    g = _graph(5, [(0, 1), (1, 2), (3, 4)], alive=[0, 1, 3, 4])
+    assert sorted(g.nodes) == [0, 1, 3, 4] and not g.has_edge(1, 2)
+    assert metrics.connected_to_base(g) == {0, 1}
+    assert metrics.connected_to_base_fraction(g, [1, 3, 4]) == pytest.approx(1 / 3)
+    assert metrics.connected_to_base_fraction(g, []) == 0.0
+    assert metrics.degrees(g, []) == (0, 0.0)
+    assert not metrics.biconnected(g)
+    assert metrics.biconnected(_graph(2, [(0, 1)]))  # networkx: K2 counts
+    assert not metrics.biconnected(_graph(1, []))
+
+
+def test_deploy_time() -> None:
+    t = [0, 10, 20, 30, 40, 50]
+    c = [100, 300, 900, 960, 1010, 1000]
+    assert metrics.deploy_time_s(t, c) == 30  # 95 % of the final 1000: 960 at t = 30
+    assert metrics.deploy_time_s(t, c, fraction=0.9) == 20  # 900 reaches 90 %
+    assert metrics.deploy_time_s(t, c, fraction=1.01) == 40  # overshoot counts (1010 >= 1010)
+    assert metrics.deploy_time_s(t[:3], [5, 5, 5], 0.95) == 0
+    with pytest.raises(ValueError):
+        metrics.deploy_time_s([], [])
+
+
+def test_summary_of_a_world() -> None:
+    boundary = shapely.box(-50, -50, 50, 50)
+    m = MapModel("sq", boundary, (), (0.0, 0.0), shapely.box(-5, -5, 5, 5))
+    sc = Scenario(robots=3, radio=RadioConfig(range_m=20.0, shadowing_sigma_db=0.0))
+    w = World(sc, m)
+    w.place(1, (15.0, 0.0))
+    w.place(2, (30.0, 0.0))
+    w.place(3, (-40.0, -40.0))  # out of everyone's range
+    s = metrics.summary(w, boundary)
+    assert s["connected_to_base_fraction"] == pytest.approx(2 / 3)
+    assert s["min_degree"] == 0 and s["mean_degree"] == pytest.approx((2 + 1 + 0) / 3)
+    assert not s["biconnected"]
+    chain = metrics.coverage_m2(w.positions[:3], 20.0, boundary)
+    assert s["connected_coverage_m2"] == pytest.approx(chain)
+    assert s["coverage_m2"] == pytest.approx(metrics.coverage_m2(w.positions, 20.0, boundary))
+    assert s["coverage_fraction"] == pytest.approx(s["coverage_m2"] / 10_000)
+    assert metrics.summary(w, None, 5.0)["coverage_fraction"] is None

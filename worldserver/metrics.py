@@ -1,0 +1,124 @@
+"""The paper's metrics (DESIGN section 4), as pure functions of positions, link matrices and series.
+
+Coverage is the area of the union of radio-range discs clipped to the building. Each disc is
+a 4*quad_segs-gon whose radius is enlarged so that its *area* equals the true disc's: the
+paper's reference figure (31,416 m^2 for one 100 m disc) then comes out exact instead of
+0.04 % short, and unions of overlapping discs are off only by second-order boundary terms.
+Graph questions go to networkx.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from typing import TYPE_CHECKING, Any
+
+import networkx as nx
+import numpy as np
+import shapely
+from shapely.geometry import Polygon
+
+if TYPE_CHECKING:
+    from worldserver.world import World
+
+QUAD_SEGS = 32
+
+
+def _area_true_radius(range_m: float, quad_segs: int = QUAD_SEGS) -> float:
+    """Radius of the regular 4*quad_segs-gon whose area equals pi * range_m^2."""
+    k = 4 * quad_segs
+    return range_m * math.sqrt(2.0 * math.pi / (k * math.sin(2.0 * math.pi / k)))
+
+
+def coverage_geometry(
+    points: np.ndarray, range_m: float, boundary: Polygon | None
+) -> shapely.Geometry:
+    """Union of the range discs around ``points`` (M, 2), clipped to ``boundary`` if given."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    if len(pts) == 0:
+        return shapely.Polygon()
+    discs = shapely.buffer(shapely.points(pts), _area_true_radius(range_m), quad_segs=QUAD_SEGS)
+    union = shapely.union_all(discs)
+    return union if boundary is None else shapely.intersection(union, boundary)
+
+
+def coverage_m2(points: np.ndarray, range_m: float, boundary: Polygon | None) -> float:
+    """Covered area in m^2 (the paper's metric)."""
+    return float(coverage_geometry(points, range_m, boundary).area)
+
+
+def link_graph(link: np.ndarray, alive: np.ndarray) -> nx.Graph:
+    """Graph of alive nodes; an edge wherever the (symmetric) link matrix says both ends hear."""
+    alive = np.asarray(alive, dtype=bool)
+    link = np.asarray(link, dtype=bool)
+    g = nx.Graph()
+    g.add_nodes_from(np.flatnonzero(alive).tolist())
+    ok = np.triu(link & link.T & alive[:, None] & alive[None, :], 1)
+    g.add_edges_from(np.argwhere(ok).tolist())
+    return g
+
+
+def connected_to_base(graph: nx.Graph) -> set[int]:
+    """Nodes with a path to the ground station (node 0 itself included); empty without a base."""
+    if 0 not in graph:
+        return set()
+    return set(nx.node_connected_component(graph, 0))
+
+
+def connected_to_base_fraction(graph: nx.Graph, robot_ids_alive: Iterable[int]) -> float:
+    """Routers (not node 0) with a path to the base over routers alive; 0 if none is alive."""
+    robots = [r for r in robot_ids_alive if r != 0]
+    if not robots:
+        return 0.0
+    reach = connected_to_base(graph)
+    return sum(1 for r in robots if r in reach) / len(robots)
+
+
+def degrees(graph: nx.Graph, robot_ids_alive: Iterable[int]) -> tuple[int, float]:
+    """(min, mean) number of links per router (a link to the base counts); (0, 0.0) if none."""
+    deg = [int(graph.degree(r)) if r in graph else 0 for r in robot_ids_alive if r != 0]
+    if not deg:
+        return 0, 0.0
+    return min(deg), float(np.mean(deg))
+
+
+def biconnected(graph: nx.Graph) -> bool:
+    """Connected, no articulation point, as networkx defines it (K2 counts, one node does not)."""
+    return bool(nx.is_biconnected(graph)) if graph.number_of_nodes() else False
+
+
+def deploy_time_s(
+    times: Sequence[float] | np.ndarray,
+    coverages: Sequence[float] | np.ndarray,
+    fraction: float = 0.95,
+) -> float:
+    """First time coverage reached ``fraction`` of its final value (the paper's deployment time)."""
+    t = np.asarray(times, dtype=float)
+    c = np.asarray(coverages, dtype=float)
+    if len(t) == 0 or len(t) != len(c):
+        raise ValueError(
+            f"deploy_time_s needs equal, non-empty series (got {len(t)} times, {len(c)} coverages)"
+        )
+    reached = np.flatnonzero(c >= fraction * c[-1])
+    return float(t[reached[0]])
+
+
+def summary(world: World, boundary: Polygon | None, range_m: float | None = None) -> dict[str, Any]:
+    """The result.json metrics of the world's current state (range defaults to the scenario's)."""
+    rng = world.scenario.radio.range_m if range_m is None else range_m
+    alive_idx = np.flatnonzero(world.alive)
+    robots_alive = [int(i) for i in alive_idx if i != 0]
+    graph = link_graph(world.link_matrix(), world.alive)
+    reach = sorted(connected_to_base(graph))
+    coverage = coverage_m2(world.positions[alive_idx], rng, boundary)
+    connected = coverage_m2(world.positions[reach], rng, boundary) if reach else 0.0
+    min_deg, mean_deg = degrees(graph, robots_alive)
+    return {
+        "coverage_m2": coverage,
+        "connected_coverage_m2": connected,
+        "coverage_fraction": None if boundary is None else coverage / float(boundary.area),
+        "min_degree": min_deg,
+        "mean_degree": mean_deg,
+        "connected_to_base_fraction": connected_to_base_fraction(graph, robots_alive),
+        "biconnected": biconnected(graph),
+    }
