@@ -12,7 +12,7 @@ from __future__ import annotations
 import signal
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from agent.controller import Controller
 from agent.driver import Driver
@@ -41,7 +41,9 @@ def run(driver: Driver, stop: threading.Event, poll_s: float = 0.1) -> RunnerSta
     stats = RunnerStats()
     try:
         assignment = driver.open()
-        controller = Controller(assignment.controller, assignment.robot_id, assignment.seed, assignment.dt)
+        controller = Controller(
+            assignment.controller, assignment.robot_id, assignment.seed, assignment.dt
+        )
         stale_after = assignment.controller.stale_after_s
         last_tick = -1
         last_cmd: Command | None = None
@@ -62,13 +64,14 @@ def run(driver: Driver, stop: threading.Event, poll_s: float = 0.1) -> RunnerSta
                 stats.repeats += 1
                 continue
             if obs.tick < last_tick:  # the world restarted: start over from its clock
-                controller = Controller(assignment.controller, assignment.robot_id, assignment.seed, assignment.dt)
+                controller = Controller(
+                    assignment.controller, assignment.robot_id, assignment.seed, assignment.dt
+                )
             cmd = controller.step(obs)
-            tel = controller.telemetry()
             # Telemetry goes first: the world then has tick k's behaviour set when cmd k arrives.
-            if tel.behaviour_set != last_set or obs.tick % TELEMETRY_EVERY_TICKS == 0:
-                driver.publish(_with_rejected(tel, driver.rejected))
-                last_set = tel.behaviour_set
+            if controller.behaviour_set != last_set or obs.tick % TELEMETRY_EVERY_TICKS == 0:
+                driver.publish(replace(controller.telemetry(), rejected=driver.rejected))
+                last_set = controller.behaviour_set
             driver.write(cmd)
             last_tick, last_cmd = obs.tick, cmd
             stats.steps += 1
@@ -76,9 +79,3 @@ def run(driver: Driver, stop: threading.Event, poll_s: float = 0.1) -> RunnerSta
         stats.rejected = driver.rejected
         driver.close()
     return stats
-
-
-def _with_rejected(tel, rejected: int):  # noqa: ANN001, ANN202 - tiny dataclass copy
-    from dataclasses import replace
-
-    return replace(tel, rejected=rejected)

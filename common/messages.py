@@ -120,7 +120,12 @@ def encode(msg: Message) -> bytes:
     if isinstance(msg, Command):
         return _pack(
             "cmd",
-            {"robot": msg.robot, "tick": msg.tick, "lin": float(msg.linear), "ang": float(msg.angular)},
+            {
+                "robot": msg.robot,
+                "tick": msg.tick,
+                "lin": float(msg.linear),
+                "ang": float(msg.angular),
+            },
         )
     if isinstance(msg, Telemetry):
         return _pack(
@@ -142,7 +147,10 @@ def encode(msg: Message) -> bytes:
             {
                 "tick": msg.tick,
                 "t": float(msg.t),
-                "robots": [[r.id, float(r.x), float(r.y), float(r.theta), bool(r.alive)] for r in msg.robots],
+                "robots": [
+                    [r.id, float(r.x), float(r.y), float(r.theta), bool(r.alive)]
+                    for r in msg.robots
+                ],
                 "coverage": float(msg.coverage_m2),
                 "connected": float(msg.connected_fraction),
                 "finished": bool(msg.finished),
@@ -151,7 +159,12 @@ def encode(msg: Message) -> bytes:
     if isinstance(msg, Claim):
         return _pack(
             "claim",
-            {"robot": msg.robot, "seed": msg.seed, "dt": float(msg.dt), "controller": msg.controller},
+            {
+                "robot": msg.robot,
+                "seed": msg.seed,
+                "dt": float(msg.dt),
+                "controller": msg.controller,
+            },
         )
     raise TypeError(f"not a relayswarm message: {type(msg).__name__}")
 
@@ -197,7 +210,9 @@ def _str(body: dict[str, Any], key: str, max_len: int = 64) -> str:
     return value
 
 
-def _floats(body: dict[str, Any], key: str, max_len: int, lo: float = -math.inf) -> tuple[float, ...]:
+def _floats(
+    body: dict[str, Any], key: str, max_len: int, lo: float = -math.inf
+) -> tuple[float, ...]:
     value = body.get(key)
     if type(value) is not list:
         raise WireError(f"field {key!r} must be an array, got {type(value).__name__}")
@@ -206,7 +221,9 @@ def _floats(body: dict[str, Any], key: str, max_len: int, lo: float = -math.inf)
     return tuple(_as_float(v, key, lo) for v in value)
 
 
-def _id_map(body: dict[str, Any], key: str, lo: float = -math.inf, hi: float = math.inf) -> dict[int, float]:
+def _id_map(
+    body: dict[str, Any], key: str, lo: float = -math.inf, hi: float = math.inf
+) -> dict[int, float]:
     value = body.get(key)
     if type(value) is not dict:
         raise WireError(f"field {key!r} must be a map, got {type(value).__name__}")
@@ -215,7 +232,9 @@ def _id_map(body: dict[str, Any], key: str, lo: float = -math.inf, hi: float = m
     out: dict[int, float] = {}
     for k, v in value.items():
         if type(k) is not int or not 0 <= k <= MAX_ROBOT_ID:
-            raise WireError(f"field {key!r} has a key {k!r} that is not a node id in [0, {MAX_ROBOT_ID}]")
+            raise WireError(
+                f"field {key!r} has a key {k!r} that is not a node id in [0, {MAX_ROBOT_ID}]"
+            )
         out[k] = _as_float(v, f"{key}[{k}]", lo, hi)
     return out
 
@@ -298,7 +317,9 @@ def _decode_state(b: dict[str, Any]) -> WorldState:
         rid, x, y, th, alive = row
         if type(rid) is not int or type(alive) is not bool:
             raise WireError("robot entry has a bad id or alive flag")
-        robots.append(RobotState(rid, _as_float(x, "x"), _as_float(y, "y"), _as_float(th, "theta"), alive))
+        robots.append(
+            RobotState(rid, _as_float(x, "x"), _as_float(y, "y"), _as_float(th, "theta"), alive)
+        )
     return WorldState(
         tick=_int(b, "tick"),
         t=_float(b, "t", 0.0),

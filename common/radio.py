@@ -37,5 +37,7 @@ class NominalRadio:
     def threshold(self, distance_m: float) -> float:
         """The dBm threshold 'equivalent to distance_m metres'."""
         if not math.isfinite(distance_m) or distance_m <= 0:
-            raise ValueError(f"threshold distance must be a positive number of metres, got {distance_m}")
+            raise ValueError(
+                f"threshold distance must be a positive number of metres, got {distance_m}"
+            )
         return float(self.rssi(distance_m))

@@ -31,10 +31,14 @@ class _Frozen(BaseModel):
 class RadioConfig(_Frozen):
     """The world's channel: log-distance path loss + multi-wall attenuation + shadowing."""
 
-    range_m: float = Field(20.0, gt=0, le=10_000, description="nominal radio range; sensitivity = nominal RSSI here")
+    range_m: float = Field(
+        20.0, gt=0, le=10_000, description="nominal radio range; sensitivity = nominal RSSI here"
+    )
     p0_dbm: float = Field(-40.0, ge=-150, le=50, description="RSSI at 1 m")
     path_loss_exponent: float = Field(2.0, ge=1.0, le=6.0)
-    wall_attenuation_db: float = Field(4.0, ge=0, le=100, description="per wall crossed unless the map says otherwise")
+    wall_attenuation_db: float = Field(
+        4.0, ge=0, le=100, description="per wall crossed unless the map says otherwise"
+    )
     shadowing_sigma_db: float = Field(2.0, ge=0, le=20)
 
     def nominal(self) -> NominalRadio:
@@ -54,8 +58,12 @@ class RobotConfig(_Frozen):
     proximity_rays: int = Field(16, ge=4, le=360)
     proximity_range_m: float = Field(2.0, gt=0, le=50)
     proximity_noise_m: float = Field(0.02, ge=0, le=1)
-    odometry_noise: float = Field(0.02, ge=0, le=1, description="std of odometry error per metre / radian moved")
-    spawn_spacing_m: float = Field(0.6, gt=0, le=50, description="minimum distance between robots at start")
+    odometry_noise: float = Field(
+        0.02, ge=0, le=1, description="std of odometry error per metre / radian moved"
+    )
+    spawn_spacing_m: float = Field(
+        0.6, gt=0, le=50, description="minimum distance between robots at start"
+    )
 
 
 class ControllerConfig(_Frozen):
@@ -66,30 +74,48 @@ class ControllerConfig(_Frozen):
     aggregation_m: float = Field(16.0, gt=0, description="S_a as a free-space-equivalent distance")
     dispersion_m: float = Field(15.0, gt=0, description="S_d as a free-space-equivalent distance")
     random_walk_m: float = Field(2.4, gt=0, description="'too close' threshold as a distance")
-    p0_dbm: float = Field(-40.0, ge=-150, le=50, description="nominal RSSI at 1 m, to turn the distances into dBm")
+    p0_dbm: float = Field(
+        -40.0, ge=-150, le=50, description="nominal RSSI at 1 m, to turn the distances into dBm"
+    )
     bs2: bool = True
     bearing: Literal["pf", "oracle"] = "pf"
     oracle_noise_deg: float = Field(10.0, ge=0, le=180)
     particles: int = Field(128, ge=8, le=4096)
-    rssi_sigma_db: float = Field(3.0, gt=0, le=30, description="RSSI noise the particle filter assumes")
+    rssi_sigma_db: float = Field(
+        3.0, gt=0, le=30, description="RSSI noise the particle filter assumes"
+    )
     rssi_smoothing: float = Field(0.2, gt=0, le=1, description="EMA weight of a new RSSI reading")
     m_d: float = Field(1.0, gt=0, description="eq. 1 gain")
     m_a: float = Field(1.0, gt=0, description="eq. 2 gain")
     max_speed_mps: float = Field(0.5, gt=0, le=20)
     max_turn_rps: float = Field(1.5, gt=0, le=20)
-    force_saturation_db: float = Field(1.0, gt=0, description="|F| at which the robot drives at full speed")
+    force_saturation_db: float = Field(
+        1.0, gt=0, description="|F| at which the robot drives at full speed"
+    )
     avoid_distance_m: float = Field(0.45, gt=0, description="collision-avoidance trigger range")
     random_walk_duration_s: float = Field(4.0, gt=0)
-    acquiescence_threshold: float = Field(20.0, gt=0, description="seconds of failed motion that trigger BS2")
+    acquiescence_threshold: float = Field(
+        20.0, gt=0, description="seconds of failed motion that trigger BS2"
+    )
     acquiescence_decay_per_s: float = Field(0.5, gt=0, description="drop per second while BS2 runs")
-    acquiescence_min_neighbours: int = Field(1, ge=0, description="fewer strong neighbours than this resets it")
-    wall_follow_curvature: float = Field(0.4, ge=0, le=10, description="1/m, towards the followed wall")
+    acquiescence_min_neighbours: int = Field(
+        1, ge=0, description="fewer strong neighbours than this resets it"
+    )
+    wall_follow_curvature: float = Field(
+        1.2, ge=0, le=10, description="1/m, towards the followed wall"
+    )
     wall_follow_turn_deg: tuple[float, float] = (20.0, 60.0)
-    stale_after_s: float = Field(1.0, gt=0, description="no observation for this long: command a stop")
-    neighbour_timeout_ticks: int = Field(3, ge=1, le=1000, description="unheard for more ticks: forgotten")
-    heading_gain: float = Field(2.0, gt=0, le=100, description="1/s, turn rate per radian of heading error")
+    stale_after_s: float = Field(
+        1.0, gt=0, description="no observation for this long: command a stop"
+    )
+    neighbour_timeout_ticks: int = Field(
+        3, ge=1, le=1000, description="a neighbour unheard for more ticks is forgotten"
+    )
+    heading_gain: float = Field(
+        2.0, gt=0, le=100, description="1/s, turn rate per radian of heading error"
+    )
     acquiescence_progress_ok: float = Field(
-        0.8, gt=0, le=1, description="fraction of the commanded displacement that counts as full progress"
+        0.8, gt=0, le=1, description="share of the commanded displacement that is full progress"
     )
     wall_follow_detect_factor: float = Field(
         1.5, ge=1, le=10, description="wall-following sees the wall at this many avoid_distance_m"
@@ -104,7 +130,9 @@ class ControllerConfig(_Frozen):
             )
         lo, hi = self.wall_follow_turn_deg
         if not 0 <= lo <= hi <= 180:
-            raise ValueError("wall_follow_turn_deg must be [low, high] with 0 <= low <= high <= 180")
+            raise ValueError(
+                "wall_follow_turn_deg must be [low, high] with 0 <= low <= high <= 180"
+            )
         return self
 
     def thresholds_dbm(self) -> tuple[float, float, float]:
@@ -125,11 +153,19 @@ class Scenario(_Frozen):
     dt_s: float = Field(0.1, gt=0, le=5)
     max_time_s: float = Field(6000.0, gt=0)
     mode: Literal["lockstep", "realtime"] = "lockstep"
-    realtime_factor: float = Field(1.0, gt=0, le=1000, description="sim seconds per wall second in realtime mode")
-    settle_window_s: float = Field(600.0, gt=0, description="coverage flat for this long ends the run")
-    settle_tolerance: float = Field(0.01, ge=0, le=1, description="relative coverage change that counts as flat")
+    realtime_factor: float = Field(
+        1.0, gt=0, le=1000, description="sim seconds per wall second in realtime mode"
+    )
+    settle_window_s: float = Field(
+        600.0, gt=0, description="coverage flat for this long ends the run"
+    )
+    settle_tolerance: float = Field(
+        0.01, ge=0, le=1, description="relative coverage change that counts as flat"
+    )
     min_time_s: float = Field(60.0, ge=0, description="never settle before this")
-    lockstep_timeout_s: float = Field(5.0, gt=0, description="bounded wait for a robot's command each tick")
+    lockstep_timeout_s: float = Field(
+        5.0, gt=0, description="bounded wait for a robot's command each tick"
+    )
     radio: RadioConfig = RadioConfig()
     robot: RobotConfig = RobotConfig()
     controller: ControllerConfig = ControllerConfig()
@@ -137,11 +173,13 @@ class Scenario(_Frozen):
     @model_validator(mode="after")
     def _controller_matches_world(self) -> Scenario:
         if self.controller.p0_dbm != self.radio.p0_dbm:
-            raise ValueError("controller.p0_dbm must equal radio.p0_dbm (both sides share the nominal model)")
+            raise ValueError(
+                "controller.p0_dbm must equal radio.p0_dbm (both sides share the nominal model)"
+            )
         return self
 
     def with_overrides(self, **overrides: Any) -> Scenario:
-        """A copy with dotted-key overrides, e.g. {"controller.c": 2, "robots": 6}, validated again."""
+        """A copy with dotted-key overrides ({"controller.c": 2, "robots": 6}), validated again."""
         data = self.model_dump()
         for dotted, value in overrides.items():
             if value is None:
@@ -181,7 +219,8 @@ def load(name_or_path: str) -> Scenario:
         path = Path(name_or_path)
         if path.suffix != ".toml":
             raise ScenarioError(
-                f"unknown scenario {name_or_path!r}: use one of {', '.join(BUILTIN_SCENARIOS)} or a .toml file"
+                f"unknown scenario {name_or_path!r}: "
+                f"use one of {', '.join(BUILTIN_SCENARIOS)} or a .toml file"
             )
         if not path.is_file():
             raise ScenarioError(f"scenario file {name_or_path} does not exist")

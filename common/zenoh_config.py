@@ -47,7 +47,9 @@ class ZenohSettings:
         for e in (*self.listen, *self.connect):
             check_endpoint(e)
 
-    def to_config(self):  # -> zenoh.Config; zenoh imported here so importing this module stays cheap
+    def to_config(
+        self,
+    ):  # -> zenoh.Config; zenoh imported here so importing this module stays cheap
         import zenoh
 
         if self.config_file is not None:

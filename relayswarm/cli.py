@@ -12,7 +12,7 @@ import sys
 import threading
 import time
 from datetime import datetime
-from enum import Enum
+from enum import Enum, StrEnum
 from pathlib import Path
 from typing import Annotated
 
@@ -20,47 +20,75 @@ import typer
 
 UsageError = typer.BadParameter.__mro__[1]
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, help="Self-deploying robotic router swarms.")
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="Self-deploying robotic router swarms.",
+)
 
 
-class Transport(str, Enum):
+class Transport(StrEnum):
     zenoh = "zenoh"
     inproc = "inproc"
 
 
-class Bearing(str, Enum):
+class Bearing(StrEnum):
     pf = "pf"
     oracle = "oracle"
 
 
-class Mode(str, Enum):
+class Mode(StrEnum):
     lockstep = "lockstep"
     realtime = "realtime"
 
 
-class ClosestRule(str, Enum):
+class ClosestRule(StrEnum):
     closest_then_filter = "closest-then-filter"
     filter_then_closest = "filter-then-closest"
 
 
 ScenarioOpt = Annotated[str, typer.Option(help="open, office, or a scenario .toml file")]
-MapOpt = Annotated[str | None, typer.Option("--map", help="a built-in map name or a GeoJSON file (overrides the scenario's)")]
+MapOpt = Annotated[
+    str | None,
+    typer.Option("--map", help="a built-in map name or a GeoJSON file (overrides the scenario's)"),
+]
 RobotsOpt = Annotated[int | None, typer.Option(min=1, max=5000, help="number of robotic routers")]
-COpt = Annotated[int | None, typer.Option("--c", min=1, max=100, help="closest neighbours in the force sums")]
-Bs2Opt = Annotated[bool | None, typer.Option("--bs2/--no-bs2", help="enable behaviour set 2 (wall-following)")]
-BearingOpt = Annotated[Bearing | None, typer.Option(help="pf (particle filter) or oracle (sim-only truth + noise)")]
+COpt = Annotated[
+    int | None, typer.Option("--c", min=1, max=100, help="closest neighbours in the force sums")
+]
+Bs2Opt = Annotated[
+    bool | None, typer.Option("--bs2/--no-bs2", help="enable behaviour set 2 (wall-following)")
+]
+BearingOpt = Annotated[
+    Bearing | None, typer.Option(help="pf (particle filter) or oracle (sim-only truth + noise)")
+]
 SeedOpt = Annotated[int | None, typer.Option(min=0, max=2**32 - 1)]
-MaxTimeOpt = Annotated[float | None, typer.Option("--max-time", min=0.001, help="simulated seconds")]
+MaxTimeOpt = Annotated[
+    float | None, typer.Option("--max-time", min=0.001, help="simulated seconds")
+]
 ModeOpt = Annotated[Mode | None, typer.Option(help="lockstep (deterministic) or realtime")]
-RuleOpt = Annotated[ClosestRule | None, typer.Option("--closest-rule", help="reading of 'the c closest neighbours that comply'")]
-FailOpt = Annotated[list[str] | None, typer.Option("--fail", help="K@T: SIGKILL robot K's process at sim time T")]
+RuleOpt = Annotated[
+    ClosestRule | None,
+    typer.Option("--closest-rule", help="reading of 'the c closest neighbours that comply'"),
+]
+FailOpt = Annotated[
+    list[str] | None, typer.Option("--fail", help="K@T: SIGKILL robot K's process at sim time T")
+]
 RunIdOpt = Annotated[str | None, typer.Option("--run-id", help="the <run> part of every key")]
-ListenOpt = Annotated[list[str] | None, typer.Option("--listen", help="zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447")]
-ConnectOpt = Annotated[list[str] | None, typer.Option("--connect", help="zenoh endpoint to connect to")]
-ZenohConfigOpt = Annotated[Path | None, typer.Option("--zenoh-config", help="a zenoh json5 config file to start from")]
+ListenOpt = Annotated[
+    list[str] | None,
+    typer.Option("--listen", help="zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447"),
+]
+ConnectOpt = Annotated[
+    list[str] | None, typer.Option("--connect", help="zenoh endpoint to connect to")
+]
+ZenohConfigOpt = Annotated[
+    Path | None, typer.Option("--zenoh-config", help="a zenoh json5 config file to start from")
+]
 
 
-def _options(**kw: object):  # noqa: ANN202
+def _options(**kw: object):
     from relayswarm.runconfig import RunOptions
 
     enums = {k: (v.value if isinstance(v, Enum) else v) for k, v in kw.items()}
@@ -102,20 +130,35 @@ def run(
     bearing: BearingOpt = None,
     seed: SeedOpt = None,
     max_time: MaxTimeOpt = None,
-    transport: Annotated[Transport, typer.Option(help="zenoh: one OS process per robot; inproc: one process")] = Transport.zenoh,
+    transport: Annotated[
+        Transport, typer.Option(help="zenoh: one OS process per robot; inproc: one process")
+    ] = Transport.zenoh,
     mode: ModeOpt = None,
     closest_rule: RuleOpt = None,
     run_id: RunIdOpt = None,
     listen: ListenOpt = None,
     connect: ConnectOpt = None,
     fail: FailOpt = None,
-    out: Annotated[Path | None, typer.Option(help="output folder (default: a new folder under ./runs/)")] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="output folder (default: a new folder under ./runs/)")
+    ] = None,
 ) -> None:
-    """Deploy a swarm: a world server plus one OS process per robot; writes result.json and final.png."""
+    """Deploy a swarm: a world server and one OS process per robot -> result.json, final.png."""
     from relayswarm.runconfig import UsageError, resolve
 
-    opts = _options(scenario=scenario, map=map, robots=robots, c=c, bs2=bs2, bearing=bearing, seed=seed,
-                    max_time=max_time, mode=mode, closest_rule=closest_rule, fail=fail)
+    opts = _options(
+        scenario=scenario,
+        map=map,
+        robots=robots,
+        c=c,
+        bs2=bs2,
+        bearing=bearing,
+        seed=seed,
+        max_time=max_time,
+        mode=mode,
+        closest_rule=closest_rule,
+        fail=fail,
+    )
     try:
         sc, world_map, failures = resolve(opts)
         from common import keys
@@ -147,29 +190,47 @@ def run(
     print_summary(result, out_dir)
 
 
-def _run_inproc(sc, world_map, failures, out_dir: Path) -> dict:  # noqa: ANN001
+def _run_inproc(sc, world_map, failures, out_dir: Path) -> dict:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from relayswarm.inproc import build_episode, run_inproc
-    from relayswarm.report import finish
+    from relayswarm.report import finish, status_line
 
     t_launch = time.monotonic()
     episode = build_episode(sc, world_map, failures)
     startup = time.monotonic() - t_launch
     console = Console(stderr=True)
-    with Progress(TextColumn("[bold]deploying"), BarColumn(), TextColumn("{task.fields[status]}"),
-                  TimeElapsedColumn(), console=console, disable=not console.is_terminal) as progress:
+    with Progress(
+        TextColumn("[bold]deploying"),
+        BarColumn(),
+        TextColumn("{task.fields[status]}"),
+        TimeElapsedColumn(),
+        console=console,
+        disable=not console.is_terminal,
+    ) as progress:
         task = progress.add_task("run", total=sc.max_time_s, status="")
 
-        def show(ep) -> None:  # noqa: ANN001
+        def show(ep) -> None:
             if ep.world.tick % 50 == 0:
                 s = ep.latest
-                progress.update(task, completed=ep.world.t, status=f"t={s.t:7.0f} s  coverage {s.coverage_m2:9,.0f} m²  connected {100 * s.connected_fraction:3.0f} %")
+                progress.update(
+                    task,
+                    completed=ep.world.t,
+                    status=status_line(s.t, s.coverage_m2, s.connected_fraction),
+                )
 
         wall = run_inproc(episode, show)
-    return finish(episode, out_dir, {"transport": "inproc", "startup_s": round(startup, 3),
-                                     "wall_time_s": round(wall, 3), "processes": []})
+    return finish(
+        episode,
+        out_dir,
+        {
+            "transport": "inproc",
+            "startup_s": round(startup, 3),
+            "wall_time_s": round(wall, 3),
+            "processes": [],
+        },
+    )
 
 
 @app.command()
@@ -189,23 +250,41 @@ def world(
     listen: ListenOpt = None,
     connect: ConnectOpt = None,
     zenoh_config: ZenohConfigOpt = None,
-    expect: Annotated[int | None, typer.Option(min=1, help="robots to wait for before tick 0 (default: all)")] = None,
+    expect: Annotated[
+        int | None, typer.Option(min=1, help="robots to wait for before tick 0 (default: all)")
+    ] = None,
     wait_timeout: Annotated[float, typer.Option(help="seconds to wait for the robots")] = 120.0,
-    out: Annotated[Path, typer.Option(help="where result.json and final.png go")] = Path("runs/world"),
+    out: Annotated[Path, typer.Option(help="where result.json and final.png go")] = Path(
+        "runs/world"
+    ),
 ) -> None:
     """Only the world server, for multi-host runs: robots join with `relayswarm agent`."""
     from relayswarm.processes import die_with_parent
     from relayswarm.runconfig import UsageError, resolve
 
     die_with_parent()
-    opts = _options(scenario=scenario, map=map, robots=robots, c=c, bs2=bs2, bearing=bearing, seed=seed,
-                    max_time=max_time, mode=mode, closest_rule=closest_rule, fail=fail)
+    opts = _options(
+        scenario=scenario,
+        map=map,
+        robots=robots,
+        c=c,
+        bs2=bs2,
+        bearing=bearing,
+        seed=seed,
+        max_time=max_time,
+        mode=mode,
+        closest_rule=closest_rule,
+        fail=fail,
+    )
     try:
         sc, world_map, failures = resolve(opts)
         from common.zenoh_config import ZenohSettings
 
-        settings = ZenohSettings(listen=tuple(listen or ("tcp/127.0.0.1:7447",)), connect=tuple(connect or ()),
-                                 config_file=zenoh_config)
+        settings = ZenohSettings(
+            listen=tuple(listen or ("tcp/127.0.0.1:7447",)),
+            connect=tuple(connect or ()),
+            config_file=zenoh_config,
+        )
         from common import keys
 
         keys.check_run_id(run_id)
@@ -214,19 +293,27 @@ def world(
     from relayswarm.worldproc import serve
 
     stop = _stop_event()
-    code = serve(sc, world_map, failures, run_id, settings, expect or sc.robots, wait_timeout, out, stop)
+    code = serve(
+        sc, world_map, failures, run_id, settings, expect or sc.robots, wait_timeout, out, stop
+    )
     raise typer.Exit(code)
 
 
 @app.command()
 def agent(
-    robot_id: Annotated[int | None, typer.Option("--robot-id", min=1, help="without it, claim a free id")] = None,
+    robot_id: Annotated[
+        int | None, typer.Option("--robot-id", min=1, help="without it, claim a free id")
+    ] = None,
     run_id: Annotated[str, typer.Option("--run-id")] = "default",
     connect: ConnectOpt = None,
     listen: ListenOpt = None,
     zenoh_config: ZenohConfigOpt = None,
-    zenoh_mode: Annotated[str, typer.Option("--zenoh-mode", help="client (default) or peer")] = "client",
-    claim_timeout: Annotated[float, typer.Option(help="seconds to wait for the world server")] = 60.0,
+    zenoh_mode: Annotated[
+        str, typer.Option("--zenoh-mode", help="client (default) or peer")
+    ] = "client",
+    claim_timeout: Annotated[
+        float, typer.Option(help="seconds to wait for the world server")
+    ] = 60.0,
 ) -> None:
     """One robot: the agent program with the simulator driver."""
     from relayswarm.processes import die_with_parent
@@ -241,8 +328,13 @@ def agent(
         keys.check_run_id(run_id)
         if zenoh_mode not in ("client", "peer"):
             raise ValueError(f"--zenoh-mode must be client or peer, got {zenoh_mode!r}")
-        settings = ZenohSettings(mode=zenoh_mode, connect=tuple(connect or ("tcp/127.0.0.1:7447",)),  # type: ignore[arg-type]
-                                 listen=tuple(listen or ()), gossip=False, config_file=zenoh_config)
+        settings = ZenohSettings(
+            mode=zenoh_mode,
+            connect=tuple(connect or ("tcp/127.0.0.1:7447",)),  # type: ignore[arg-type]
+            listen=tuple(listen or ()),
+            gossip=False,
+            config_file=zenoh_config,
+        )
     except ValueError as err:
         raise _usage(str(err)) from None
     stop = _stop_event()
@@ -251,8 +343,11 @@ def agent(
     except ClaimError as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(1) from None
-    typer.echo(f"agent done: {stats.steps} steps, {stats.repeats} repeats, {stats.stale_stops} stale stops, "
-               f"{stats.rejected} rejected")
+    typer.echo(
+        f"agent done: {stats.steps} steps, {stats.repeats} repeats, "
+        f"{stats.stale_stops} stale stops, "
+        f"{stats.rejected} rejected"
+    )
 
 
 def main() -> None:

@@ -22,6 +22,7 @@ from common.messages import WireError, WorldState, decode
 from common.scenario import Scenario
 from common.zenoh_config import ZenohSettings, free_tcp_port
 from relayswarm.processes import ProcessGroup
+from relayswarm.report import status_line
 from relayswarm.runconfig import RunOptions
 
 LAUNCHED_AT_ENV = "RELAYSWARM_LAUNCHED_AT"
@@ -44,24 +45,37 @@ def _open_client(endpoint: str, world_proc: Any, world_log: Path, timeout_s: flo
     deadline = time.monotonic() + timeout_s
     while True:
         if world_proc.poll() is not None:
-            raise RunFailed(f"the world server exited with status {world_proc.returncode}:\n{_tail(world_log)}")
+            raise RunFailed(
+                f"the world server exited with status {world_proc.returncode}:\n{_tail(world_log)}"
+            )
         try:
             return zenoh.open(ZenohSettings(mode="client", connect=(endpoint,)).to_config())
         except zenoh.ZError:
             if time.monotonic() > deadline:
-                raise RunFailed(f"the world server did not listen on {endpoint} within {timeout_s:.0f} s") from None
+                raise RunFailed(
+                    f"the world server did not listen on {endpoint} within {timeout_s:.0f} s"
+                ) from None
             time.sleep(0.1)
 
 
-def _wait_world_token(session: Any, run_id: str, world_proc: Any, world_log: Path, timeout_s: float = 30.0) -> None:
+def _wait_world_token(
+    session: Any, run_id: str, world_proc: Any, world_log: Path, timeout_s: float = 30.0
+) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if world_proc.poll() is not None:
-            raise RunFailed(f"the world server exited with status {world_proc.returncode}:\n{_tail(world_log)}")
-        if any(r.ok is not None for r in session.liveliness().get(keys.world_alive(run_id), timeout=1.0)):
+            raise RunFailed(
+                f"the world server exited with status {world_proc.returncode}:\n{_tail(world_log)}"
+            )
+        if any(
+            r.ok is not None
+            for r in session.liveliness().get(keys.world_alive(run_id), timeout=1.0)
+        ):
             return
         time.sleep(0.05)
-    raise RunFailed(f"the world server did not come up within {timeout_s:.0f} s:\n{_tail(world_log)}")
+    raise RunFailed(
+        f"the world server did not come up within {timeout_s:.0f} s:\n{_tail(world_log)}"
+    )
 
 
 def run_zenoh(
@@ -81,8 +95,18 @@ def run_zenoh(
     session = None
     launched_at = time.time()
     try:
-        args = ["world", *opts.as_args(), "--run-id", run_id, "--listen", world_ep, "--expect", str(scenario.robots),
-                "--out", str(out_dir)]
+        args = [
+            "world",
+            *opts.as_args(),
+            "--run-id",
+            run_id,
+            "--listen",
+            world_ep,
+            "--expect",
+            str(scenario.robots),
+            "--out",
+            str(out_dir),
+        ]
         for e in listen:
             args += ["--listen", e]
         for e in connect:
@@ -91,13 +115,21 @@ def run_zenoh(
         session = _open_client(world_ep, world.proc, world.log)
         _wait_world_token(session, run_id, world.proc, world.log)
         for rid in range(1, scenario.robots + 1):
-            group.spawn("agent", rid, ["agent", "--run-id", run_id, "--connect", world_ep, "--robot-id", str(rid)])
+            group.spawn(
+                "agent",
+                rid,
+                ["agent", "--run-id", run_id, "--connect", world_ep, "--robot-id", str(rid)],
+            )
         states: queue.SimpleQueue[bytes] = queue.SimpleQueue()
-        sub = session.declare_subscriber(keys.world_state(run_id), lambda s: states.put(s.payload.to_bytes()))
+        sub = session.declare_subscriber(
+            keys.world_state(run_id), lambda s: states.put(s.payload.to_bytes())
+        )
         _follow(world, group, states, scenario, console)
         sub.undeclare()
         if world.proc.returncode != 0:
-            raise RunFailed(f"the world server exited with status {world.proc.returncode}:\n{_tail(world.log)}")
+            raise RunFailed(
+                f"the world server exited with status {world.proc.returncode}:\n{_tail(world.log)}"
+            )
         result_path = out_dir / "result.json"
         result = json.loads(result_path.read_text())
         result["processes"] = group.records()
@@ -111,13 +143,22 @@ def run_zenoh(
         group.stop_all()
 
 
-def _follow(world: Any, group: ProcessGroup, states: queue.SimpleQueue[bytes], sc: Scenario, console: Console) -> None:
+def _follow(
+    world: Any,
+    group: ProcessGroup,
+    states: queue.SimpleQueue[bytes],
+    sc: Scenario,
+    console: Console,
+) -> None:
     """Show progress until the world process exits; note agents that die on their own."""
     reported_dead: set[int] = set()
     started = False
     interactive = console.is_terminal
     columns = (
-        TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[status]}"), TimeElapsedColumn(),
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.fields[status]}"),
+        TimeElapsedColumn(),
     )
     last_print = 0.0
     with Progress(*columns, console=console, disable=not interactive) as progress:
@@ -135,7 +176,7 @@ def _follow(world: Any, group: ProcessGroup, states: queue.SimpleQueue[bytes], s
             except (queue.Empty, WireError):
                 pass
             if state is not None:
-                status = f"t={state.t:7.0f} s  coverage {state.coverage_m2:9,.0f} m²  connected {100 * state.connected_fraction:3.0f} %"
+                status = status_line(state.t, state.coverage_m2, state.connected_fraction)
                 progress.update(task, completed=state.t, description="deploying", status=status)
                 if not interactive and time.monotonic() - last_print > 10.0:
                     console.print(status)
@@ -144,9 +185,17 @@ def _follow(world: Any, group: ProcessGroup, states: queue.SimpleQueue[bytes], s
                 started = True
             for c in group.children:
                 if c.role == "agent" and c.proc.poll() is not None and not started:
-                    raise RunFailed(f"robot {c.robot_id}'s process exited before the run began "
-                                    f"(status {c.proc.returncode}):\n{_tail(c.log)}")
-                if c.role == "agent" and c.proc.poll() is not None and c.robot_id not in reported_dead:
+                    raise RunFailed(
+                        f"robot {c.robot_id}'s process exited before the run began "
+                        f"(status {c.proc.returncode}):\n{_tail(c.log)}"
+                    )
+                if (
+                    c.role == "agent"
+                    and c.proc.poll() is not None
+                    and c.robot_id not in reported_dead
+                ):
                     reported_dead.add(c.robot_id or 0)
-                    console.print(f"robot {c.robot_id}'s process exited (status {c.proc.returncode})")
+                    console.print(
+                        f"robot {c.robot_id}'s process exited (status {c.proc.returncode})"
+                    )
     sys.stderr.flush()

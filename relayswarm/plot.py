@@ -1,4 +1,4 @@
-"""final.png: the map, coverage discs, links and robots coloured by behaviour set (paper Fig. 4/6)."""
+"""final.png: map, coverage discs, links, robots coloured by behaviour set (paper Fig. 4/6)."""
 
 from __future__ import annotations
 
@@ -36,18 +36,37 @@ def plot_final(
     for i in np.flatnonzero(alive):
         ax.add_patch(Circle(positions[i], range_m, color="tab:green", alpha=0.06, lw=0))
     if world_map.boundary is not None:
-        ax.add_patch(MplPolygon(np.asarray(world_map.boundary.exterior.coords), fill=False, lw=1.5, ec="black"))
+        ax.add_patch(
+            MplPolygon(
+                np.asarray(world_map.boundary.exterior.coords), fill=False, lw=1.5, ec="black"
+            )
+        )
     for solid in world_map.solids:
         colour = "dimgray" if solid.kind == "wall" else "saddlebrown"
-        ax.add_patch(MplPolygon(np.asarray(solid.footprint.exterior.coords), fc=colour, ec=colour, lw=0.5))
+        ax.add_patch(
+            MplPolygon(np.asarray(solid.footprint.exterior.coords), fc=colour, ec=colour, lw=0.5)
+        )
     ii, jj = np.nonzero(np.triu(links, 1))
     for i, j in zip(ii, jj, strict=True):
         ax.plot(*positions[[i, j]].T, color="tab:purple", lw=0.7, alpha=0.6)
     ax.plot(*positions[0], marker="s", ms=10, color="black", label="ground station", ls="none")
     for name, colour in SET_COLOURS.items():
-        ids = [i for i in range(1, len(positions)) if behaviour_sets.get(i, "BS1" if alive[i] else "dead") == name]
+        ids = [
+            i
+            for i in range(1, len(positions))
+            if behaviour_sets.get(i, "BS1" if alive[i] else "dead") == name
+        ]
         if ids:
-            ax.plot(*positions[ids].T, "o", ms=6, color=colour, ls="none", label=name, mec="white", mew=0.5)
+            ax.plot(
+                *positions[ids].T,
+                "o",
+                ms=6,
+                color=colour,
+                ls="none",
+                label=name,
+                mec="white",
+                mew=0.5,
+            )
     ax.set_xlim(xmin, xmax)
     ax.set_ylim(ymin, ymax)
     ax.set_aspect("equal")
@@ -60,7 +79,9 @@ def plot_final(
     plt.close(fig)
 
 
-def _extent(world_map: MapModel, positions: np.ndarray, range_m: float) -> tuple[float, float, float, float]:
+def _extent(
+    world_map: MapModel, positions: np.ndarray, range_m: float
+) -> tuple[float, float, float, float]:
     if world_map.boundary is not None:
         xmin, ymin, xmax, ymax = world_map.boundary.bounds
         pad = 0.03 * max(xmax - xmin, ymax - ymin)

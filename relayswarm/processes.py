@@ -52,7 +52,13 @@ class ProcessGroup:
     log_dir: Path
     children: list[Child] = field(default_factory=list)
 
-    def spawn(self, role: str, robot_id: int | None, args: Sequence[str], env: dict[str, str] | None = None) -> Child:
+    def spawn(
+        self,
+        role: str,
+        robot_id: int | None,
+        args: Sequence[str],
+        env: dict[str, str] | None = None,
+    ) -> Child:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         name = role if robot_id is None else f"{role}-{robot_id}"
         log = self.log_dir / f"{name}.log"
@@ -60,7 +66,10 @@ class ProcessGroup:
         with log.open("wb") as fh:
             proc = subprocess.Popen(
                 [sys.executable, "-m", "relayswarm", *args],
-                stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT, env=child_env,
+                stdin=subprocess.DEVNULL,
+                stdout=fh,
+                stderr=subprocess.STDOUT,
+                env=child_env,
             )
         child = Child(role, robot_id, proc, log)
         self.children.append(child)

@@ -26,8 +26,16 @@ def finish(episode: Episode, out_dir: Path, extra: dict[str, Any]) -> dict[str, 
         f"BS2 {'on' if result['bs2'] else 'off'}, t={result['sim_time_s']:.0f} s, "
         f"coverage {result['coverage_m2']:.0f} m²"
     )
-    plot_final(out_dir / "final.png", episode.map, w.positions, w.alive, w.link_matrix(),
-               episode.scenario.radio.range_m, sets, title)
+    plot_final(
+        out_dir / "final.png",
+        episode.map,
+        w.positions,
+        w.alive,
+        w.link_matrix(),
+        episode.scenario.radio.range_m,
+        sets,
+        title,
+    )
     return result
 
 
@@ -44,11 +52,21 @@ def summary_table(result: dict[str, Any], out_dir: Path) -> Table:
     frac = result.get("coverage_fraction")
     rows = [
         ("scenario / map", f"{result['scenario']} / {result['map']}"),
-        ("robots, c, BS2, bearing", f"{result['robots']}, {result['c']}, {result['bs2']}, {result['bearing']}"),
+        (
+            "robots, c, BS2, bearing",
+            f"{result['robots']}, {result['c']}, {result['bs2']}, {result['bearing']}",
+        ),
         ("transport / mode", f"{result['transport']} / {result['mode']}"),
-        ("simulated time", f"{result['sim_time_s']:.1f} s ({result['ticks']} ticks, settled: {result['settled']})"),
+        (
+            "simulated time",
+            f"{result['sim_time_s']:.1f} s ({result['ticks']} ticks, settled: {result['settled']})",
+        ),
         ("wall time", f"{result['wall_time_s']:.1f} s (+{result['startup_s']:.1f} s start-up)"),
-        ("coverage", f"{result['coverage_m2']:,.0f} m²" + (f" ({100 * frac:.1f} %)" if frac is not None else "")),
+        (
+            "coverage",
+            f"{result['coverage_m2']:,.0f} m²"
+            + (f" ({100 * frac:.1f} %)" if frac is not None else ""),
+        ),
         ("initial coverage", f"{result['initial_coverage_m2']:,.0f} m²"),
         ("connected coverage", f"{result['connected_coverage_m2']:,.0f} m²"),
         ("connected to base", f"{100 * result['connected_to_base_fraction']:.0f} %"),
@@ -68,3 +86,9 @@ def print_summary(result: dict[str, Any], out_dir: Path) -> None:
     console = Console()
     console.print(summary_table(result, out_dir))
     console.print(f"wrote {out_dir / 'result.json'} and {out_dir / 'final.png'}")
+
+
+def status_line(t: float, coverage_m2: float, connected_fraction: float) -> str:
+    """The one-line progress figure both transports show."""
+    connected = 100 * connected_fraction
+    return f"t={t:7.0f} s  coverage {coverage_m2:9,.0f} m²  connected {connected:3.0f} %"

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 from common import scenario as scen
 from common.scenario import Scenario, ScenarioError
-from worldserver.maps import MapError, MapModel, load_map
 from worldserver.episode import FailSpec, parse_fail
+from worldserver.maps import MapError, MapModel, load_map
 
 
 class UsageError(ValueError):
@@ -32,8 +32,13 @@ class RunOptions:
         """The same options as command-line arguments, to hand to a child process."""
         args = ["--scenario", self.scenario]
         for flag, value in (
-            ("--map", self.map), ("--robots", self.robots), ("--c", self.c), ("--bearing", self.bearing),
-            ("--seed", self.seed), ("--max-time", self.max_time), ("--mode", self.mode),
+            ("--map", self.map),
+            ("--robots", self.robots),
+            ("--c", self.c),
+            ("--bearing", self.bearing),
+            ("--seed", self.seed),
+            ("--max-time", self.max_time),
+            ("--mode", self.mode),
             ("--closest-rule", self.closest_rule),
         ):
             if value is not None:

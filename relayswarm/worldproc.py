@@ -36,7 +36,11 @@ def serve(
     server.open()
     token = server._session.liveliness().declare_token(keys.world_alive(run_id))
     try:
-        print(f"world {run_id!r} listening on {', '.join(settings.listen)}; waiting for {expect} robots", flush=True)
+        print(
+            f"world {run_id!r} listening on {', '.join(settings.listen)}; "
+            f"waiting for {expect} robots",
+            flush=True,
+        )
         try:
             server.wait_for_robots(expect, wait_timeout_s)
         except StartupError as err:
@@ -49,12 +53,24 @@ def serve(
         server.run()
         wall = time.monotonic() - t0
         processes = [{"role": "world", "robot_id": None, "pid": os.getpid()}] + [
-            {"role": "agent", "robot_id": rid, "pid": r.pid} for rid, r in sorted(server.robots.items())
+            {"role": "agent", "robot_id": rid, "pid": r.pid}
+            for rid, r in sorted(server.robots.items())
         ]
-        result = finish(episode, out_dir, {"transport": "zenoh", "startup_s": round(startup, 3),
-                                          "wall_time_s": round(wall, 3), "processes": processes,
-                                          "interrupted": stop.is_set()})
-        print(f"finished at t={result['sim_time_s']} s, coverage {result['coverage_m2']} m²", flush=True)
+        result = finish(
+            episode,
+            out_dir,
+            {
+                "transport": "zenoh",
+                "startup_s": round(startup, 3),
+                "wall_time_s": round(wall, 3),
+                "processes": processes,
+                "interrupted": stop.is_set(),
+            },
+        )
+        print(
+            f"finished at t={result['sim_time_s']} s, coverage {result['coverage_m2']} m²",
+            flush=True,
+        )
         return 0
     finally:
         token.undeclare()

@@ -17,7 +17,9 @@ CLI = [sys.executable, "-m", "relayswarm"]
 
 
 def relayswarm(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL)
+    return subprocess.run(
+        [*CLI, *args], capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL
+    )
 
 
 def wait_for(cond: Callable[[], Any], timeout: float, what: str, every: float = 0.05) -> Any:
@@ -36,7 +38,7 @@ def read_result(out: Path) -> dict[str, Any]:
 
 @pytest.fixture
 def reaper() -> Iterator[list[subprocess.Popen[bytes]]]:
-    """Popen objects appended here (and all their descendants) are killed after the test, pass or fail."""
+    """Popen objects appended here, and their children, are killed after the test, pass or fail."""
     procs: list[subprocess.Popen[bytes]] = []
     yield procs
     for p in procs:

@@ -17,8 +17,11 @@ def _map(tmp: Path, features: list[dict]) -> str:
 
 
 def _spawn() -> dict:
-    return {"type": "Feature", "properties": {"kind": "spawn", "radius": 2.0},
-            "geometry": {"type": "Point", "coordinates": [0, 0]}}
+    return {
+        "type": "Feature",
+        "properties": {"kind": "spawn", "radius": 2.0},
+        "geometry": {"type": "Point", "coordinates": [0, 0]},
+    }
 
 
 @pytest.mark.parametrize(
@@ -47,11 +50,19 @@ def test_bad_options_exit_2_with_one_line(args: list[str], needle: str) -> None:
 def test_bad_maps_exit_2(tmp_path: Path) -> None:
     cases = {
         "no base": [_spawn()],
-        "unknown kind": [_spawn(), {"type": "Feature", "properties": {"kind": "lava"},
-                                    "geometry": {"type": "Point", "coordinates": [0, 0]}}],
+        "unknown kind": [
+            _spawn(),
+            {
+                "type": "Feature",
+                "properties": {"kind": "lava"},
+                "geometry": {"type": "Point", "coordinates": [0, 0]},
+            },
+        ],
     }
     for needle, features in cases.items():
-        r = relayswarm("run", "--transport", "inproc", "--map", _map(tmp_path, features), timeout=60)
+        r = relayswarm(
+            "run", "--transport", "inproc", "--map", _map(tmp_path, features), timeout=60
+        )
         assert r.returncode == 2, (needle, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
         assert "Traceback" not in r.stderr

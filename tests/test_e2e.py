@@ -15,10 +15,32 @@ from tests.conftest import CLI, read_result, relayswarm, wait_for
 pytestmark = pytest.mark.e2e
 
 RESULT_KEYS = {
-    "scenario", "map", "robots", "c", "bs2", "bearing", "seed", "transport", "ticks", "sim_time_s", "startup_s",
-    "wall_time_s", "initial_coverage_m2", "coverage_m2", "connected_coverage_m2", "coverage_fraction", "min_degree",
-    "mean_degree", "connected_to_base_fraction", "biconnected", "deploy_time_s", "distance_travelled_m",
-    "robots_final", "processes", "rejected_messages", "failures",
+    "scenario",
+    "map",
+    "robots",
+    "c",
+    "bs2",
+    "bearing",
+    "seed",
+    "transport",
+    "ticks",
+    "sim_time_s",
+    "startup_s",
+    "wall_time_s",
+    "initial_coverage_m2",
+    "coverage_m2",
+    "connected_coverage_m2",
+    "coverage_fraction",
+    "min_degree",
+    "mean_degree",
+    "connected_to_base_fraction",
+    "biconnected",
+    "deploy_time_s",
+    "distance_travelled_m",
+    "robots_final",
+    "processes",
+    "rejected_messages",
+    "failures",
 }
 
 
@@ -27,7 +49,7 @@ def test_six_robots_as_seven_processes(tmp_path: Path) -> None:
     r = relayswarm("run", "--robots", "6", "--max-time", "60", "--out", str(out), timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     result = read_result(out)
-    assert RESULT_KEYS <= result.keys()
+    assert result.keys() >= RESULT_KEYS
     procs = result["processes"]
     assert len({p["pid"] for p in procs}) == 7
     assert sorted(p["robot_id"] for p in procs if p["role"] == "agent") == [1, 2, 3, 4, 5, 6]
@@ -40,7 +62,10 @@ def test_six_robots_as_seven_processes(tmp_path: Path) -> None:
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
     assert "coverage" in r.stdout
     for p in procs:  # nobody outlives the run
-        assert not psutil.pid_exists(p["pid"]) or psutil.Process(p["pid"]).status() == psutil.STATUS_ZOMBIE
+        assert (
+            not psutil.pid_exists(p["pid"])
+            or psutil.Process(p["pid"]).status() == psutil.STATUS_ZOMBIE
+        )
 
 
 def test_lockstep_same_seed_same_result_over_zenoh_and_inproc(tmp_path: Path) -> None:
@@ -66,16 +91,33 @@ def _children(pid: int) -> list[psutil.Process]:
 
 
 @pytest.mark.parametrize("how", [signal.SIGINT, signal.SIGKILL])
-def test_no_orphans_when_the_launcher_is_stopped(tmp_path: Path, reaper: list, how: signal.Signals) -> None:
+def test_no_orphans_when_the_launcher_is_stopped(
+    tmp_path: Path, reaper: list, how: signal.Signals
+) -> None:
     out = tmp_path / "run"
-    launcher = subprocess.Popen([*CLI, "run", "--robots", "4", "--max-time", "100000", "--out", str(out)],
-                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    launcher = subprocess.Popen(
+        [*CLI, "run", "--robots", "4", "--max-time", "100000", "--out", str(out)],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     reaper.append(launcher)
-    kids = wait_for(lambda: (k := _children(launcher.pid)) and len(k) >= 5 and k, 60, "world + 4 agents")
-    wait_for(lambda: (out / "logs" / "world.log").exists() and "waiting" in (out / "logs" / "world.log").read_text(),
-             30, "the world to come up")
+    kids = wait_for(
+        lambda: (k := _children(launcher.pid)) and len(k) >= 5 and k, 60, "world + 4 agents"
+    )
+    wait_for(
+        lambda: (
+            (out / "logs" / "world.log").exists()
+            and "waiting" in (out / "logs" / "world.log").read_text()
+        ),
+        30,
+        "the world to come up",
+    )
     time.sleep(0.5)  # let the run get under way; the assertions below wait on conditions
     launcher.send_signal(how)
     launcher.wait(timeout=30)
-    wait_for(lambda: not any(k.is_running() and k.status() != psutil.STATUS_ZOMBIE for k in kids), 30,
-             "every child process to exit")
+    wait_for(
+        lambda: not any(k.is_running() and k.status() != psutil.STATUS_ZOMBIE for k in kids),
+        30,
+        "every child process to exit",
+    )

@@ -22,13 +22,29 @@ from common.messages import (
     encode,
 )
 
-OBS = Observation(7, 0.7, (0.05, -0.001, 0.02), (1.0, 2.0, 0.3), 2.0, True, {0: -61.5, 3: -70.25}, {0: 1.0, 3: -2.0})
+OBS = Observation(
+    7,
+    0.7,
+    (0.05, -0.001, 0.02),
+    (1.0, 2.0, 0.3),
+    2.0,
+    True,
+    {0: -61.5, 3: -70.25},
+    {0: 1.0, 3: -2.0},
+)
 MESSAGES = [
     OBS,
     Observation(0, 0.0, (0.0, 0.0, 0.0), (), 2.0, False, {}),
     Command(3, 7, 0.5, -1.25),
     Telemetry(3, 7, 0.7, "BS2", "wall_following", 12.5, {0: 0.1}, 4),
-    WorldState(9, 0.9, (RobotState(1, 1.0, 2.0, 0.5, True), RobotState(2, 3.0, 4.0, -0.5, False)), 1234.5, 0.95, True),
+    WorldState(
+        9,
+        0.9,
+        (RobotState(1, 1.0, 2.0, 0.5, True), RobotState(2, 3.0, 4.0, -0.5, False)),
+        1234.5,
+        0.95,
+        True,
+    ),
     Claim(4, 11, 0.1, {"c": 4, "bs2": True}),
 ]
 
@@ -45,7 +61,14 @@ def test_float64_survives_bit_for_bit() -> None:
 
 
 def _body(**changes: object) -> bytes:
-    body = {"v": SCHEMA_VERSION, "type": "cmd", "robot": 1, "tick": 3, "lin": 0.1, "ang": 0.0} | changes
+    body = {
+        "v": SCHEMA_VERSION,
+        "type": "cmd",
+        "robot": 1,
+        "tick": 3,
+        "lin": 0.1,
+        "ang": 0.0,
+    } | changes
     return msgpack.packb({k: v for k, v in body.items() if v is not ...}, use_bin_type=True)
 
 
@@ -92,8 +115,18 @@ def test_neighbour_ids_must_be_node_ids() -> None:
 
 
 json_like = st.recursive(
-    st.none() | st.booleans() | st.integers(-(2**63), 2**63 - 1) | st.floats() | st.text(max_size=8) | st.binary(max_size=8),
-    lambda children: st.lists(children, max_size=5) | st.dictionaries(st.text(max_size=5) | st.integers(-(2**63), 2**63 - 1), children, max_size=5),
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**63), 2**63 - 1)
+    | st.floats()
+    | st.text(max_size=8)
+    | st.binary(max_size=8),
+    lambda children: (
+        st.lists(children, max_size=5)
+        | st.dictionaries(
+            st.text(max_size=5) | st.integers(-(2**63), 2**63 - 1), children, max_size=5
+        )
+    ),
     max_leaves=30,
 )
 
@@ -109,9 +142,32 @@ def test_random_bytes_never_crash(payload: bytes) -> None:
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.dictionaries(st.sampled_from(["v", "type", "tick", "t", "odom", "prox", "prox_max", "bumper", "rssi",
-                                        "robot", "lin", "ang", "bs", "robots", "controller"]), json_like, max_size=10),
-       st.sampled_from(["obs", "cmd", "tel", "state", "claim"]))
+@given(
+    st.dictionaries(
+        st.sampled_from(
+            [
+                "v",
+                "type",
+                "tick",
+                "t",
+                "odom",
+                "prox",
+                "prox_max",
+                "bumper",
+                "rssi",
+                "robot",
+                "lin",
+                "ang",
+                "bs",
+                "robots",
+                "controller",
+            ]
+        ),
+        json_like,
+        max_size=10,
+    ),
+    st.sampled_from(["obs", "cmd", "tel", "state", "claim"]),
+)
 def test_well_formed_msgpack_with_wrong_fields_never_crashes(body: dict, kind: str) -> None:
     body = {"v": SCHEMA_VERSION, "type": kind} | body
     payload = msgpack.packb(body, use_bin_type=True)

@@ -18,9 +18,9 @@ from common import scenario as scen
 from common.messages import Command, Observation, encode
 from common.zenoh_config import ZenohSettings, free_tcp_port
 from relayswarm.inproc import build_episode
+from tests.conftest import wait_for
 from worldserver.maps import load_map
 from worldserver.server import WorldServer
-from tests.conftest import wait_for
 
 
 @pytest.fixture
@@ -45,7 +45,9 @@ class Agents:
         self.threads: list[threading.Thread] = []
 
     def start(self, run_id: str, robot_id: int | None) -> None:
-        driver = SimDriver(ZenohSettings(mode="client", connect=(self.endpoint,), gossip=False), run_id, robot_id)
+        driver = SimDriver(
+            ZenohSettings(mode="client", connect=(self.endpoint,), gossip=False), run_id, robot_id
+        )
         t = threading.Thread(target=run_agent, args=(driver, self.stop), daemon=True)
         t.start()
         self.threads.append(t)
@@ -71,7 +73,9 @@ def test_lockstep_over_zenoh_with_claims_and_garbage(endpoint: str, agents: Agen
         assert server.present() == {1, 2, 3}
         with zenoh.open(ZenohSettings(mode="client", connect=(endpoint,)).to_config()) as stranger:
             stranger.put(keys.cmd(run_id, 1), b"\x00garbage")
-            stranger.put(keys.cmd(run_id, 1), encode(Command(2, 0, 9.0, 0.0)))  # spoofs robot 2 on 1's key
+            stranger.put(
+                keys.cmd(run_id, 1), encode(Command(2, 0, 9.0, 0.0))
+            )  # spoofs robot 2 on 1's key
             stranger.put(f"relayswarm/{run_id}/robot/abc/cmd", b"x")
             stranger.put(keys.cmd(run_id, 3), msgpack.packb({"v": 99}))
             wait_for(lambda: server._inbox.qsize() >= 3, 10, "the garbage to arrive")
@@ -113,6 +117,9 @@ def test_agent_code_subscribes_to_its_sensor_key_only() -> None:
     calls = []
     for path in Path("agent").rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "declare_subscriber":
+            if (
+                isinstance(node, ast.Call)
+                and getattr(node.func, "attr", "") == "declare_subscriber"
+            ):
                 calls.append((path, ast.unparse(node.args[0]) if node.args else ""))
     assert calls and all(arg.startswith("keys.sensors(") for _, arg in calls), calls

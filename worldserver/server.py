@@ -100,7 +100,7 @@ class WorldServer:
         for e in reversed(self._entities):
             try:
                 e.undeclare()
-            except Exception:  # noqa: BLE001 - best effort on the way out
+            except Exception:
                 pass
         self._session.close()
         self._session = None
@@ -199,7 +199,8 @@ class WorldServer:
                 raise KeyboardInterrupt
             if time.monotonic() > deadline:
                 raise StartupError(
-                    f"only {len(self.present())} of {expected} robots arrived within {timeout_s:.0f} s"
+                    f"only {len(self.present())} of {expected} robots arrived "
+                    f"within {timeout_s:.0f} s"
                 )
             self._serve_claims()
             self._drain(0.02, None)

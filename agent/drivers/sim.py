@@ -58,9 +58,15 @@ class SimDriver:
         s = self._session
         # Callbacks only enqueue bytes: no zenoh calls and no blocking inside them.
         self._entities.append(
-            s.declare_subscriber(keys.sensors(self._run, rid), lambda sample: self._inbox.put(sample.payload.to_bytes()))
+            s.declare_subscriber(
+                keys.sensors(self._run, rid),
+                lambda sample: self._inbox.put(sample.payload.to_bytes()),
+            )
         )
-        reliable = {"congestion_control": zenoh.CongestionControl.BLOCK, "reliability": zenoh.Reliability.RELIABLE}
+        reliable = {
+            "congestion_control": zenoh.CongestionControl.BLOCK,
+            "reliability": zenoh.Reliability.RELIABLE,
+        }
         self._cmd_pub = s.declare_publisher(keys.cmd(self._run, rid), **reliable)
         self._tel_pub = s.declare_publisher(keys.telemetry(self._run, rid), **reliable)
         self._entities += [self._cmd_pub, self._tel_pub]
@@ -84,7 +90,10 @@ class SimDriver:
                     message = reply.err.payload.to_string()
                     raise ClaimError(f"the world refused the claim: {message}")
             time.sleep(0.2)
-        raise ClaimError(f"could not claim a robot id in run {self._run!r} within {self._claim_timeout:.0f} s: {last_error}")
+        raise ClaimError(
+            f"could not claim a robot id in run {self._run!r} within "
+            f"{self._claim_timeout:.0f} s: {last_error}"
+        )
 
     def close(self) -> None:
         if self._session is None:
@@ -106,7 +115,11 @@ class SimDriver:
         while True:
             remaining = deadline - time.monotonic()
             try:
-                payload = self._inbox.get(timeout=max(remaining, 0.0)) if remaining > 0 else self._inbox.get_nowait()
+                payload = (
+                    self._inbox.get(timeout=max(remaining, 0.0))
+                    if remaining > 0
+                    else self._inbox.get_nowait()
+                )
             except queue.Empty:
                 return None
             if self._latest_only:
