@@ -33,14 +33,16 @@ def plot_final(
     width = 11.0
     height = max(3.5, min(11.0, width * (ymax - ymin) / max(xmax - xmin, 1e-6) + 1.0))
     fig, ax = plt.subplots(figsize=(width, height), dpi=110)
-    for i in np.flatnonzero(alive):
-        ax.add_patch(Circle(positions[i], range_m, color="tab:green", alpha=0.06, lw=0))
+    outline = None
     if world_map.boundary is not None:
-        ax.add_patch(
-            MplPolygon(
-                np.asarray(world_map.boundary.exterior.coords), fill=False, lw=1.5, ec="black"
-            )
-        )
+        coords = np.asarray(world_map.boundary.exterior.coords)
+        outline = MplPolygon(coords, fill=False, lw=1.5, ec="black")
+        ax.add_patch(outline)
+    for i in np.flatnonzero(alive):  # coverage is clipped to the building, so is the picture
+        disc = Circle(positions[i], range_m, color="tab:green", alpha=0.06, lw=0)
+        ax.add_patch(disc)
+        if outline is not None:
+            disc.set_clip_path(outline)
     for solid in world_map.solids:
         colour = "dimgray" if solid.kind == "wall" else "saddlebrown"
         ax.add_patch(
