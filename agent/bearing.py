@@ -1,0 +1,243 @@
+"""Bearing to each neighbour, in the robot frame: the "u" of eq. (1) and (2). The agent's hot path.
+
+Two estimators behind one interface, ``update(obs, present) -> {id: bearing rad}``, ``present``
+being the neighbours the :class:`agent.neighbours.NeighbourTable` currently keeps:
+
+- ``oracle``: the simulator's ``Observation.bearing_truth`` plus Gaussian noise of
+  ``oracle_noise_deg`` (the paper's assumption that bearings "can be estimated"). Sim-only: an
+  observation without ``bearing_truth`` raises :class:`BearingUnavailable`.
+- ``pf``: the paper's reference [9]: one particle filter per neighbour over its position
+  (x, y) in the robot frame, from RSSI and odometry only. All neighbours are one (K, P, 2)
+  array and one vectorised :meth:`ParticleBearings.step`:
+
+  * predict: undo the robot's own motion (odometry (dx, dy, dtheta) is the motion since the
+    last reading, in the previous robot frame, so a static point p becomes R(-dtheta)(p - d)),
+    then add uniform noise of +-``max_speed_mps * dt`` per axis: the neighbour may have moved
+    up to that far;
+  * weight, for the neighbours heard this tick: w *= N(rssi; nominal_rssi(|p|), rssi_sigma_db)
+    with :class:`common.radio.NominalRadio` (the free-space model both sides agree on);
+  * resample, the neighbours whose effective sample size fell below P/2, systematically,
+    then jitter the copies by 10 % of the cloud's spread (roughening: P = 128 particles on a
+    ring tens of metres round impoverish fast) and re-draw 2 % of them on the ring of the
+    current reading (a way back when the cloud settled on the mirror image of the truth,
+    which range-only data allow until the robot turns);
+  * bearing = atan2 of the weighted mean position (a circular mean weighted by distance).
+
+  A new (or reappearing) neighbour starts on a ring at the nominal distance of its first
+  reading, bearings uniform, radius spread log-normally by the assumed RSSI noise. Bearings
+  are unobservable until the robot has moved: range-only measurements need a baseline.
+
+Resampling uses the systematic scheme of ``filterpy.monte_carlo.systematic_resample``, batched
+over the neighbours that need it (:func:`systematic_resample_rows`, tested index-for-index
+against filterpy's): filterpy's own function draws its offset from numpy's global generator,
+which would make a robot's run depend on the other robots sharing its process (the in-process
+transport), it loops in Python (36 us per neighbour at P = 128, most of the budget), and
+importing filterpy pulls in scipy.stats (1.3 s of start-up in every agent process).
+
+Reads: ``Observation.rssi``, ``Observation.odometry``, ``Observation.bearing_truth`` (oracle).
+Parameters: ``bearing``, ``particles``, ``rssi_sigma_db``, ``p0_dbm``, ``max_speed_mps``,
+``oracle_noise_deg``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Collection
+from typing import Protocol
+
+import numpy as np
+
+from common.messages import Observation
+from common.radio import NominalRadio
+from common.scenario import ControllerConfig
+
+FRESH_FRACTION = 0.02  # of a resampled cloud re-drawn on the ring: a way back from a wrong mode
+ROUGHENING = 0.1  # jitter after resampling, times the cloud's spread: against impoverishment
+_MAX_SQUARED_RESIDUAL = 1400.0  # exp(-700) is near the smallest double: no weight becomes 0
+
+
+class BearingUnavailable(RuntimeError):
+    """The chosen estimator cannot work with what the observations carry."""
+
+
+class BearingEstimator(Protocol):
+    def update(self, obs: Observation, present: Collection[int]) -> dict[int, float]: ...
+
+
+def make_estimator(
+    config: ControllerConfig, rng: np.random.Generator, dt: float
+) -> BearingEstimator:
+    """The estimator ``config.bearing`` names."""
+    if config.bearing == "oracle":
+        return OracleBearings(config.oracle_noise_deg, rng)
+    return ParticleBearings(
+        particles=config.particles,
+        rssi_sigma_db=config.rssi_sigma_db,
+        radio=NominalRadio(p0_dbm=config.p0_dbm),
+        process_noise_m=config.max_speed_mps * dt,
+        rng=rng,
+    )
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+class OracleBearings:
+    """True bearing plus Gaussian noise; a neighbour missing from the truth keeps its estimate."""
+
+    def __init__(self, noise_deg: float, rng: np.random.Generator) -> None:
+        self._sigma = math.radians(noise_deg)
+        self._rng = rng
+        self._last: dict[int, float] = {}
+
+    def update(self, obs: Observation, present: Collection[int]) -> dict[int, float]:
+        truth = obs.bearing_truth
+        if truth is None:
+            raise BearingUnavailable(
+                "bearing mode 'oracle' needs Observation.bearing_truth, which only the simulator "
+                "sends; use bearing 'pf' on this driver"
+            )
+        dtheta = obs.odometry[2]
+        ids = sorted(present)
+        noise = (
+            self._rng.normal(0.0, self._sigma, size=len(ids))
+            if self._sigma > 0
+            else np.zeros(len(ids))
+        )
+        out: dict[int, float] = {}
+        for nid, e in zip(ids, noise, strict=True):
+            if nid in truth:
+                out[nid] = float(_wrap(np.float64(truth[nid] + e)))
+            elif nid in self._last:  # not in the truth this tick: carry it through our own turn
+                out[nid] = float(_wrap(np.float64(self._last[nid] - dtheta)))
+        self._last = out
+        return dict(out)
+
+
+def systematic_resample_rows(weights: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Systematic resampling of each row of ``weights`` (m, P), row i with offset ``offsets[i]``.
+
+    Row by row this is filterpy.monte_carlo.systematic_resample: positions (u + arange(P)) / P,
+    index j = the first with position < cumsum[j]. The rows are done in one searchsorted by
+    shifting row i's cumulative weights and positions by i.
+    """
+    m, p = weights.shape
+    cumulative = np.cumsum(weights, axis=1)
+    cumulative /= cumulative[:, -1:]
+    rows = np.arange(m)[:, None]
+    positions = (offsets[:, None] + np.arange(p)) / p
+    flat = np.searchsorted((cumulative + rows).ravel(), (positions + rows).ravel(), side="right")
+    return np.minimum(flat.reshape(m, p) - rows * p, p - 1)
+
+
+class ParticleBearings:
+    """One particle filter per neighbour over its relative position, all vectorised together."""
+
+    def __init__(
+        self,
+        particles: int,
+        rssi_sigma_db: float,
+        radio: NominalRadio,
+        process_noise_m: float,
+        rng: np.random.Generator,
+    ) -> None:
+        self._p = particles
+        self._sigma = rssi_sigma_db
+        self._radio = radio
+        self._q = process_noise_m
+        self._rng = rng
+        self._slope = 5.0 * radio.exponent  # rssi = p0 - 5 n log10(d^2)
+        self._min_d2 = radio.min_distance_m**2
+        self._fresh = max(1, round(FRESH_FRACTION * particles))
+        self.ids: list[int] = []
+        self.positions = np.zeros((0, particles, 2))  # (K, P, 2), robot frame, metres
+        self.weights = np.zeros((0, particles))  # (K, P), rows sum to 1
+
+    def update(self, obs: Observation, present: Collection[int]) -> dict[int, float]:
+        """Track membership, run one filter step, return the bearing of every present neighbour."""
+        self._membership(obs.rssi, present)
+        if not self.ids:
+            return {}
+        z = np.array([obs.rssi.get(nid, np.nan) for nid in self.ids])
+        bearings = self.step(obs.odometry, z)
+        return dict(zip(self.ids, bearings.tolist(), strict=True))
+
+    def step(self, odometry: tuple[float, float, float], rssi: np.ndarray) -> np.ndarray:
+        """One predict-weight-resample cycle for all K neighbours; returns their bearings (K,).
+
+        ``rssi`` is aligned with ``self.ids``; NaN where a neighbour was not heard this tick
+        (its particles are then only predicted). Written for speed (one pass per operation,
+        in place where it helps): it runs every tick on every robot.
+        """
+        k, p = self.weights.shape
+        pos, w = self.positions, self.weights
+        # predict: p' = R(-dtheta) (p - d), as row vectors p @ R(dtheta) - d @ R(dtheta),
+        # plus the neighbour's own motion: uniform in +-q per axis
+        dx, dy, dth = odometry
+        c, s = math.cos(dth), math.sin(dth)
+        rot = np.array([[c, -s], [s, c]])
+        shift = -np.array([dx, dy]) @ rot - self._q
+        pos @= rot
+        noise = self._rng.random((k, p, 2))
+        noise *= 2.0 * self._q
+        noise += shift
+        pos += noise
+        # weight by the RSSI likelihood: residual/sigma = (z - p0 + 5 n log10(d^2)) / sigma,
+        # scaled to 0 for the neighbours not heard this tick
+        heard = ~np.isnan(rssi)
+        scale = np.where(heard, self._slope / self._sigma, 0.0)[:, None]
+        offset = np.where(heard, (rssi - self._radio.p0_dbm) / self._sigma, 0.0)[:, None]
+        x, y = pos[..., 0], pos[..., 1]
+        r = np.maximum(x * x + y * y, self._min_d2)
+        np.log10(r, out=r)
+        r *= scale
+        r += offset
+        r *= r  # squared standardised residual; the likelihood is exp(-r / 2)
+        r -= r.min(axis=1, keepdims=True)
+        np.minimum(r, _MAX_SQUARED_RESIDUAL, out=r)
+        r *= -0.5
+        w *= np.exp(r, out=r)
+        total = w.sum(axis=1, keepdims=True)
+        if not np.all(total > 0.0):  # every particle implausible: keep the cloud, reset weights
+            w[(total <= 0.0).ravel()] = 1.0
+            total = w.sum(axis=1, keepdims=True)
+        w /= total
+        # resample the rows whose effective sample size fell below P/2
+        degenerate = np.flatnonzero(np.einsum("kp,kp->k", w, w) > 2.0 / p)
+        if degenerate.size:
+            idx = systematic_resample_rows(w[degenerate], self._rng.random(degenerate.size))
+            pos[degenerate] = pos[degenerate[:, None], idx]
+            spread = ROUGHENING * pos[degenerate].std(axis=1, keepdims=True)
+            pos[degenerate] += self._rng.normal(0.0, 1.0, (degenerate.size, p, 2)) * spread
+            pos[degenerate, : self._fresh] = self._ring(rssi[degenerate], self._fresh)
+            w[degenerate] = 1.0 / p
+        # bearing of the weighted mean position
+        mean = np.einsum("kp,kpi->ki", w, pos)
+        return np.arctan2(mean[:, 1], mean[:, 0])
+
+    def _membership(self, rssi: dict[int, float], present: Collection[int]) -> None:
+        """Drop neighbours no longer present; start filters for new ones (which were just heard)."""
+        current = set(present)
+        if current == set(self.ids):
+            return
+        keep = [i for i, nid in enumerate(self.ids) if nid in current]
+        ids = [self.ids[i] for i in keep]
+        new = sorted(nid for nid in current - set(ids) if nid in rssi)
+        ring = self._ring(np.array([rssi[n] for n in new], dtype=float), self._p)
+        self.positions = np.concatenate([self.positions[keep], ring])
+        self.weights = np.concatenate(
+            [self.weights[keep], np.full((len(new), self._p), 1.0 / self._p)]
+        )
+        self.ids = ids + new
+
+    def _ring(self, rssi: np.ndarray, n: int) -> np.ndarray:
+        """n particles per reading on a ring at its nominal distance, bearings uniform: (len, n, 2).
+
+        The radius is spread log-normally by the assumed RSSI noise.
+        """
+        d0 = np.asarray(self._radio.distance(rssi), dtype=float).reshape(-1, 1)
+        log_spread = self._sigma * math.log(10.0) / (10.0 * self._radio.exponent)  # sigma of ln d
+        radius = d0 * np.exp(self._rng.normal(0.0, log_spread, (d0.shape[0], n)))
+        angle = self._rng.uniform(-np.pi, np.pi, (d0.shape[0], n))
+        return np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=-1)

@@ -1,0 +1,160 @@
+"""The three behaviour sets of paper section 3.2 (Fig. 2) and the motivations that pick one.
+
+Set selection (cross-inhibition; exactly one set runs each tick), :func:`choose_set`:
+
+- BS2 (collision-avoidance + wall-following-exploration) starts when acquiescence reaches
+  its threshold (only if ``bs2`` is on) and runs until acquiescence has decayed to 0; while
+  it runs it inhibits BS1 and BS0.
+- BS0 (collision-avoidance + random-walk, "safe wandering") runs when no neighbour is heard
+  at all and BS2 is not running.
+- BS1 (collision-avoidance, random-walk, aggregation, dispersion) otherwise: the default.
+
+Inside a set one behaviour wins by fixed priority (section 3.2):
+BS0: collision-avoidance > random-walk (always triggered: the robot wanders);
+BS1: collision-avoidance > random-walk (a neighbour above S_rw) > aggregation (eq. 2) >
+dispersion (eq. 1) > stop (the robot rests by choice);
+BS2: collision-avoidance > wall-following.
+
+Each decision also tells acquiescence whether BS1 was positioning the robot (aggregation or
+dispersion won) or was trying to and got overruled by collision-avoidance. Entering BS2
+starts a new wall-following episode; entering BS1 cancels a walk left over from BS0; when
+collision-avoidance takes over during a walk, the walk restarts away from the obstacle.
+
+Reads (through :class:`Inputs`): ``Observation.t``, ``proximity``, ``proximity_max_m``,
+``bumper``, the odometry rotation and integrated heading, and the neighbours' smoothed RSSI
+and bearings. Parameters: ``avoid_distance_m``, ``m_a``, ``m_d``, ``c``, ``closest_rule``,
+``force_saturation_db``, ``random_walk_duration_s``, the thresholds S_a, S_d, S_rw, and the
+wall-following ones.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.behaviours import (
+    AGGREGATION,
+    COLLISION_AVOIDANCE,
+    DISPERSION,
+    RANDOM_WALK,
+    STOP,
+    WALL_FOLLOWING,
+    Neighbour,
+    Output,
+)
+from agent.behaviours.aggregation import aggregation
+from agent.behaviours.collision_avoidance import collision_avoidance
+from agent.behaviours.dispersion import dispersion
+from agent.behaviours.random_walk import RandomWalk
+from agent.behaviours.wall_following import WallFollower
+from common.scenario import ControllerConfig
+
+BS0 = "BS0"
+BS1 = "BS1"
+BS2 = "BS2"
+
+
+@dataclass(frozen=True, slots=True)
+class Inputs:
+    """Everything the behaviours see on one tick (derived only from Observations)."""
+
+    t: float
+    heading: float  # integrated odometry heading, rad: lets random-walk hold a direction
+    dtheta: float  # odometry rotation since the last reading
+    proximity: tuple[float, ...]
+    proximity_max_m: float
+    bumper: bool
+    neighbours: Sequence[Neighbour]
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    """The winning behaviour, its output, and what acquiescence should make of it."""
+
+    behaviour: str
+    output: Output | None
+    positioning: bool = False  # aggregation or dispersion commands the robot
+    interrupted: bool = False  # collision-avoidance overrides a wanted aggregation/dispersion
+
+
+def choose_set(
+    current: str, has_neighbours: bool, reached: bool, exhausted: bool, bs2_enabled: bool
+) -> str:
+    """The motivational behaviours of Fig. 2: which set runs this tick."""
+    if bs2_enabled and ((current == BS2 and not exhausted) or (current != BS2 and reached)):
+        return BS2
+    return BS1 if has_neighbours else BS0
+
+
+class BehaviourSets:
+    """The behaviours that keep state (random-walk, wall-following) and the per-set priorities."""
+
+    def __init__(self, config: ControllerConfig, rng: np.random.Generator, dt: float) -> None:
+        self._cfg = config
+        self.s_a, self.s_d, self.s_rw = config.thresholds_dbm()
+        self.random_walk = RandomWalk(config.random_walk_duration_s, rng)
+        self.wall_follower = WallFollower(config, rng, dt)
+        self._avoiding = False
+
+    def enter(self, behaviour_set: str, inputs: Inputs) -> None:
+        """Called on a set change: BS2 starts a new wall-following episode; BS1 starts fresh.
+
+        A walk begun in BS0 is not carried into BS1: a robot that hears a neighbour again
+        should act on it at once, not finish wandering.
+        """
+        if behaviour_set == BS2:
+            self.wall_follower.start(inputs.proximity, inputs.proximity_max_m)
+        elif behaviour_set == BS1:
+            self.random_walk.cancel()
+
+    def run(self, behaviour_set: str, inputs: Inputs) -> Decision:
+        if behaviour_set == BS0:
+            return self._bs0(inputs)
+        if behaviour_set == BS1:
+            return self._bs1(inputs)
+        if behaviour_set == BS2:
+            return self._bs2(inputs)
+        raise ValueError(f"unknown behaviour set {behaviour_set!r}")
+
+    def _avoid(self, inputs: Inputs) -> Output | None:
+        ca = collision_avoidance(inputs.proximity, inputs.bumper, self._cfg.avoid_distance_m)
+        rising = ca is not None and not self._avoiding
+        self._avoiding = ca is not None
+        if rising and self.random_walk.latched(inputs.t):
+            self.random_walk.bounce(inputs.t, inputs.heading, ca.angle)  # type: ignore[union-attr]
+        return ca
+
+    def _bs0(self, inputs: Inputs) -> Decision:
+        walk = self.random_walk.step(inputs.t, inputs.heading, triggered=True)
+        ca = self._avoid(inputs)
+        if ca is not None:
+            return Decision(COLLISION_AVOIDANCE, ca)
+        return Decision(RANDOM_WALK, walk)
+
+    def _bs1(self, inputs: Inputs) -> Decision:
+        cfg = self._cfg
+        too_close = any(n.rssi > self.s_rw for n in inputs.neighbours)
+        walk = self.random_walk.step(inputs.t, inputs.heading, triggered=too_close)
+        ca = self._avoid(inputs)
+        sat = cfg.force_saturation_db
+        agg = aggregation(inputs.neighbours, self.s_a, cfg.m_a, cfg.c, cfg.closest_rule, sat)
+        disp = dispersion(inputs.neighbours, self.s_d, cfg.m_d, cfg.c, cfg.closest_rule, sat)
+        if ca is not None:
+            wanted = walk is None and (agg is not None or disp is not None)
+            return Decision(COLLISION_AVOIDANCE, ca, interrupted=wanted)
+        if walk is not None:
+            return Decision(RANDOM_WALK, walk)
+        if agg is not None:
+            return Decision(AGGREGATION, agg, positioning=True)
+        if disp is not None:
+            return Decision(DISPERSION, disp, positioning=True)
+        return Decision(STOP, None)
+
+    def _bs2(self, inputs: Inputs) -> Decision:
+        follow = self.wall_follower.step(inputs.proximity, inputs.dtheta)
+        ca = self._avoid(inputs)
+        if ca is not None:
+            return Decision(COLLISION_AVOIDANCE, ca)
+        return Decision(WALL_FOLLOWING, follow)

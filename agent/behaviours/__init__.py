@@ -1,0 +1,62 @@
+"""The five behaviours of paper section 3.1, one module each, and the two shapes they output.
+
+A behaviour returns ``None`` when its condition does not hold (inactive), otherwise either a
+:class:`Vector` (a desired direction and strength in the robot frame, turned into wheel speeds
+by :mod:`agent.motion`) or a :class:`Velocity` (wheel speeds directly, for wall-following whose
+paper definition is itself a motion pattern). Keeping the outputs this small is what lets the
+behaviour sets in :mod:`agent.behaviour_sets` arbitrate by plain priority.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+COLLISION_AVOIDANCE = "collision-avoidance"
+RANDOM_WALK = "random-walk"
+DISPERSION = "dispersion"
+AGGREGATION = "aggregation"
+WALL_FOLLOWING = "wall-following"
+STOP = "stop"  # BS1 with no behaviour active: the robot rests by choice
+
+
+@dataclass(frozen=True, slots=True)
+class Vector:
+    """A desired motion in the robot frame (x ahead, y left).
+
+    ``saturation`` is the magnitude at which the robot drives at full speed: the virtual
+    forces of eq. (1) and (2) are in dB and use ``force_saturation_db``; the unit vectors of
+    collision-avoidance and random-walk use 1.
+    """
+
+    x: float
+    y: float
+    saturation: float = 1.0
+
+    @property
+    def norm(self) -> float:
+        return math.hypot(self.x, self.y)
+
+    @property
+    def angle(self) -> float:
+        return math.atan2(self.y, self.x)
+
+
+@dataclass(frozen=True, slots=True)
+class Velocity:
+    """Wheel speeds directly: linear m/s (forward positive), angular rad/s (CCW positive)."""
+
+    linear: float
+    angular: float
+
+
+Output = Vector | Velocity
+
+
+@dataclass(frozen=True, slots=True)
+class Neighbour:
+    """What a force behaviour knows of one neighbour: smoothed RSSI (dBm) and bearing (rad)."""
+
+    id: int
+    rssi: float
+    bearing: float

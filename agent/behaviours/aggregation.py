@@ -1,0 +1,34 @@
+"""Aggregation (paper section 3.1, eq. 2): "if a neighbour is so far you could lose it, go to it".
+
+Reads: the smoothed RSSI and estimated bearing of each neighbour (from ``Observation.rssi``
+through :mod:`agent.neighbours` and :mod:`agent.bearing`).
+Parameters: S_a (``aggregation_m`` as dBm), ``m_a``, ``c``, ``closest_rule``.
+Equation (2): for each selected neighbour with S < S_a, F_a = m_a (S_a - S) u, u the unit
+vector of the bearing to it; the output is the sum, in dB (saturation ``force_saturation_db``).
+Inactive (None) when no selected neighbour satisfies S < S_a.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from agent.behaviours import Neighbour, Vector
+from agent.neighbours import ClosestRule, select
+
+
+def aggregation(
+    neighbours: Sequence[Neighbour],
+    s_a: float,
+    m_a: float,
+    c: int,
+    rule: ClosestRule,
+    saturation: float,
+) -> Vector | None:
+    """Sum of eq. (2) over the selected neighbours weaker than S_a, or None."""
+    chosen = select(neighbours, c, rule, lambda s: s < s_a)
+    if not chosen:
+        return None
+    fx = sum(m_a * (s_a - n.rssi) * math.cos(n.bearing) for n in chosen)
+    fy = sum(m_a * (s_a - n.rssi) * math.sin(n.bearing) for n in chosen)
+    return Vector(fx, fy, saturation)

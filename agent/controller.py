@@ -1,0 +1,115 @@
+"""The robot's brain: one pure step from an Observation to a Command (DESIGN section 2).
+
+No I/O, no clock, no transport: everything it knows comes from the observations it is given,
+and all its randomness from generators seeded by (seed, robot_id), so the same observations
+give the same commands, in any process, on any transport. One step:
+
+1. integrate the odometry heading (random-walk holds a direction in that frame);
+2. smooth RSSI and forget quiet neighbours (:mod:`agent.neighbours`);
+3. estimate bearings (:mod:`agent.bearing`, ``pf`` or ``oracle``);
+4. judge the previous command with this odometry and update acquiescence
+   (:mod:`agent.acquiescence`);
+5. pick the behaviour set and let its highest-priority active behaviour command
+   (:mod:`agent.behaviour_sets`);
+6. turn that output into (v, omega) (:mod:`agent.motion`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agent.acquiescence import Acquiescence, Attempt
+from agent.bearing import make_estimator
+from agent.behaviour_sets import BS1, BS2, BehaviourSets, Inputs, choose_set
+from agent.behaviours import STOP, Neighbour
+from agent.behaviours.random_walk import wrap
+from agent.motion import to_velocity
+from agent.neighbours import NeighbourTable
+from common.messages import Command, Observation, Telemetry
+from common.scenario import ControllerConfig
+
+
+class Controller:
+    """Paper section 3 on one robot: ``step(observation) -> command``."""
+
+    def __init__(self, config: ControllerConfig, robot_id: int, seed: int, dt: float) -> None:
+        if dt <= 0:
+            raise ValueError(f"dt must be positive, got {dt}")
+        self.config = config
+        self.robot_id = robot_id
+        self.dt = dt
+        # independent streams, so that e.g. the bearing mode does not change the random walks
+        behaviour_seq, bearing_seq = np.random.SeedSequence([seed, robot_id]).spawn(2)
+        self._neighbours = NeighbourTable(config.rssi_smoothing, config.neighbour_timeout_ticks)
+        self._bearings = make_estimator(config, np.random.default_rng(bearing_seq), dt)
+        self._acquiescence = Acquiescence(config, dt)
+        self._sets = BehaviourSets(config, np.random.default_rng(behaviour_seq), dt)
+        self._s_a = config.thresholds_dbm()[0]
+        self._heading = 0.0
+        self._set = BS1
+        self._behaviour = STOP
+        self._estimates: dict[int, float] = {}
+        self._tick = 0
+        self._t = 0.0
+
+    @property
+    def behaviour_set(self) -> str:
+        """The set that commanded the last step: "BS0", "BS1" or "BS2"."""
+        return self._set
+
+    @property
+    def behaviour(self) -> str:
+        """The behaviour that won the last step (or "stop")."""
+        return self._behaviour
+
+    @property
+    def acquiescence(self) -> float:
+        return self._acquiescence.value
+
+    def step(self, obs: Observation) -> Command:
+        """One control step: everything the robot does on a tick."""
+        dx, _, dtheta = obs.odometry
+        self._heading = wrap(self._heading + dtheta)
+        self._tick, self._t = obs.tick, obs.t
+        smoothed = self._neighbours.update(obs.tick, obs.rssi)
+        self._estimates = self._bearings.update(obs, smoothed.keys())
+        neighbours = [
+            Neighbour(nid, s, self._estimates.get(nid, 0.0)) for nid, s in smoothed.items()
+        ]
+
+        acq = self._acquiescence
+        strong = sum(1 for s in smoothed.values() if s >= self._s_a)
+        acq.update(dx, strong, bs2_running=self._set == BS2)
+        chosen = choose_set(
+            self._set, bool(smoothed), acq.reached(), acq.exhausted(), self.config.bs2
+        )
+        inputs = Inputs(
+            obs.t, self._heading, dtheta, obs.proximity, obs.proximity_max_m, obs.bumper, neighbours
+        )
+        if chosen != self._set:
+            self._sets.enter(chosen, inputs)
+        self._set = chosen
+
+        decision = self._sets.run(chosen, inputs)
+        velocity = to_velocity(decision.output, self.config)
+        self._behaviour = decision.behaviour
+        if decision.interrupted:
+            attempt = Attempt.INTERRUPTED
+        elif decision.positioning:
+            attempt = Attempt.DRIVE if velocity.linear > 0.0 else Attempt.TURN
+        else:
+            attempt = Attempt.NONE
+        acq.record(attempt, velocity.linear)
+        return Command(self.robot_id, obs.tick, velocity.linear, velocity.angular)
+
+    def telemetry(self) -> Telemetry:
+        """The state after the last step, for observers (never read by other robots)."""
+        return Telemetry(
+            robot=self.robot_id,
+            tick=self._tick,
+            t=self._t,
+            behaviour_set=self._set,
+            behaviour=self._behaviour,
+            acquiescence=self._acquiescence.value,
+            bearings=dict(self._estimates),
+        )

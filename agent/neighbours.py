@@ -1,0 +1,81 @@
+"""Who the neighbours are: per-neighbour RSSI smoothing and the paper's "c closest" selection.
+
+Smoothing: each neighbour's RSSI goes through an exponential moving average
+``S <- S + rssi_smoothing * (rssi - S)`` (the first reading initialises it), because S_a and
+S_d are only ~0.56 dB apart while a single reading carries ~2 dB of shadowing noise. A
+neighbour not heard for more than ``neighbour_timeout_ticks`` ticks is forgotten, so a dead or
+departed robot stops pulling; when it is heard again it starts afresh.
+
+Selection ("closest" = strongest smoothed RSSI; ties broken by the lower id so that runs are
+reproducible), ``closest_rule`` picks one of the two readings of "the c closest neighbours that
+comply with the condition" (DESIGN section 7):
+
+- ``closest-then-filter`` (default): take the c strongest neighbours, then keep those that
+  satisfy the behaviour's condition. A far neighbour outside the c strongest never pulls, so
+  links can stretch past S_a; this is the reading that reproduces the paper's coverage.
+- ``filter-then-closest`` (literal): of the neighbours that satisfy the condition, the c
+  strongest.
+
+Reads: ``Observation.tick``, ``Observation.rssi``. Parameters: ``rssi_smoothing``,
+``neighbour_timeout_ticks``, ``c``, ``closest_rule``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import Literal
+
+from agent.behaviours import Neighbour
+
+ClosestRule = Literal["closest-then-filter", "filter-then-closest"]
+
+
+class NeighbourTable:
+    """Smoothed RSSI per neighbour id, with forgetting of neighbours that went quiet."""
+
+    def __init__(self, smoothing: float, timeout_ticks: int) -> None:
+        if not 0.0 < smoothing <= 1.0:
+            raise ValueError(f"rssi smoothing must be in (0, 1], got {smoothing}")
+        self._alpha = smoothing
+        self._timeout = timeout_ticks
+        self._smoothed: dict[int, float] = {}
+        self._last_heard: dict[int, int] = {}
+
+    def update(self, tick: int, rssi: Mapping[int, float]) -> dict[int, float]:
+        """Fold in one tick of readings; return the smoothed RSSI of every current neighbour."""
+        for nid, value in rssi.items():
+            previous = self._smoothed.get(nid)
+            self._smoothed[nid] = (
+                value if previous is None else previous + self._alpha * (value - previous)
+            )
+            self._last_heard[nid] = tick
+        for nid in [n for n, last in self._last_heard.items() if tick - last > self._timeout]:
+            del self._smoothed[nid]
+            del self._last_heard[nid]
+        return dict(self._smoothed)
+
+    @property
+    def smoothed(self) -> dict[int, float]:
+        return dict(self._smoothed)
+
+    def __len__(self) -> int:
+        return len(self._smoothed)
+
+
+def strongest(neighbours: Iterable[Neighbour], c: int) -> list[Neighbour]:
+    """The c neighbours with the strongest RSSI, strongest first (ties: lower id first)."""
+    return sorted(neighbours, key=lambda n: (-n.rssi, n.id))[:c]
+
+
+def select(
+    neighbours: Sequence[Neighbour],
+    c: int,
+    rule: ClosestRule,
+    condition: Callable[[float], bool],
+) -> list[Neighbour]:
+    """The neighbours a force behaviour sums over, under the chosen reading of the paper."""
+    if rule == "closest-then-filter":
+        return [n for n in strongest(neighbours, c) if condition(n.rssi)]
+    if rule == "filter-then-closest":
+        return strongest([n for n in neighbours if condition(n.rssi)], c)
+    raise ValueError(f"unknown closest_rule {rule!r}")

@@ -1,0 +1,172 @@
+"""Bearing estimators: the particle filter against a small kinematic simulation, and the oracle.
+
+The simulation is written here on purpose (no world server): a robot drives and turns near a
+static neighbour, its odometry is the exact motion in the previous robot frame plus a little
+noise, and the RSSI is the nominal free-space model plus 2 dB of Gaussian shadowing.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agent.bearing import (
+    BearingUnavailable,
+    OracleBearings,
+    ParticleBearings,
+    make_estimator,
+    systematic_resample_rows,
+)
+from common.messages import Observation
+from common.radio import NominalRadio
+from common.scenario import ControllerConfig
+
+RADIO = NominalRadio(p0_dbm=-40.0)
+DT = 0.1
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def _drive(
+    estimator: ParticleBearings | OracleBearings,
+    neighbours: dict[int, tuple[float, float]],
+    steps: int,
+    seed: int,
+    with_truth: bool = False,
+) -> list[dict[int, float]]:
+    """Drive a robot along a wandering path; return the bearing error per step per neighbour."""
+    rng = np.random.default_rng(seed)
+    x, y, th = 0.0, 0.0, 0.0
+    errors: list[dict[int, float]] = []
+    for k in range(steps):
+        v = 0.5
+        omega = 0.8 * math.sin(0.02 * k) + 0.3  # keeps turning: a range-only baseline
+        dth = omega * DT
+        # exact unicycle motion over the tick, expressed in the previous robot frame
+        if abs(dth) > 1e-12:
+            fx, fy = v / omega * math.sin(dth), v / omega * (1 - math.cos(dth))
+        else:
+            fx, fy = v * DT, 0.0
+        x += fx * math.cos(th) - fy * math.sin(th)
+        y += fx * math.sin(th) + fy * math.cos(th)
+        th = _wrap(th + dth)
+        odom = (fx + rng.normal(0, 0.002), fy + rng.normal(0, 0.002), dth + rng.normal(0, 0.002))
+        rssi: dict[int, float] = {}
+        truth: dict[int, float] = {}
+        for nid, (nx, ny) in neighbours.items():
+            d = math.hypot(nx - x, ny - y)
+            rssi[nid] = float(RADIO.rssi(d)) + float(rng.normal(0, 2.0))
+            truth[nid] = _wrap(math.atan2(ny - y, nx - x) - th)
+        obs = Observation(
+            tick=k,
+            t=k * DT,
+            odometry=odom,
+            proximity=(2.0,) * 16,
+            proximity_max_m=2.0,
+            bumper=False,
+            rssi=rssi,
+            bearing_truth=truth if with_truth else None,
+        )
+        est = estimator.update(obs, rssi.keys())
+        errors.append({nid: abs(_wrap(est[nid] - truth[nid])) for nid in est})
+    return errors
+
+
+def _pf(seed: int = 7, particles: int = 128) -> ParticleBearings:
+    return ParticleBearings(particles, 3.0, RADIO, 0.5 * DT, np.random.default_rng(seed))
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_pf_bearing_converges_for_a_moving_turning_robot(seed: int) -> None:
+    errors = _drive(_pf(seed), {0: (6.0, 3.0)}, steps=300, seed=seed)
+    last = [math.degrees(e[0]) for e in errors[-100:]]
+    assert float(np.median(last)) < 30.0
+
+
+def test_pf_tracks_several_neighbours_at_once() -> None:
+    neighbours = {0: (6.0, 3.0), 4: (-5.0, 8.0), 9: (2.0, -10.0)}
+    errors = _drive(_pf(11), neighbours, steps=300, seed=11)
+    for nid in neighbours:
+        assert float(np.median([math.degrees(e[nid]) for e in errors[-100:]])) < 30.0
+
+
+def test_pf_ring_initialisation_at_the_nominal_distance() -> None:
+    pf = _pf()
+    obs = Observation(0, 0.0, (0.0, 0.0, 0.0), (), 2.0, False, {3: float(RADIO.rssi(8.0))})
+    pf.update(obs, [3])
+    radius = np.hypot(pf.positions[0, :, 0], pf.positions[0, :, 1])
+    assert pf.ids == [3]
+    assert 6.0 < float(np.median(radius)) < 10.0
+    angles = np.arctan2(pf.positions[0, :, 1], pf.positions[0, :, 0])
+    # bearings uniform on the ring: every quadrant populated
+    assert len(np.unique(np.floor((angles + np.pi) / (np.pi / 2)))) == 4
+
+
+def test_pf_drops_vanished_neighbours_and_reinitialises_reappearing_ones() -> None:
+    pf = _pf()
+    both = {1: -55.0, 2: -60.0}
+    pf.update(Observation(0, 0.0, (0.0, 0.0, 0.0), (), 2.0, False, both), both.keys())
+    assert pf.ids == [1, 2]
+    pf.update(Observation(1, 0.1, (0.0, 0.0, 0.0), (), 2.0, False, {2: -60.0}), [2])
+    assert pf.ids == [2]
+    assert pf.positions.shape == (1, 128, 2)
+    pf.update(Observation(2, 0.2, (0.0, 0.0, 0.0), (), 2.0, False, both), both.keys())
+    assert pf.ids == [2, 1]
+    radius = np.hypot(pf.positions[1, :, 0], pf.positions[1, :, 1])  # a fresh ring at ~5.6 m
+    assert float(np.median(radius)) == pytest.approx(float(RADIO.distance(-55.0)), rel=0.25)
+
+
+def test_pf_unheard_neighbour_is_only_predicted() -> None:
+    pf = _pf()
+    pf.update(Observation(0, 0.0, (0.0, 0.0, 0.0), (), 2.0, False, {5: -60.0}), [5])
+    before = pf.weights.copy()
+    pf.update(Observation(1, 0.1, (0.1, 0.0, 0.0), (), 2.0, False, {}), [5])  # kept, not heard
+    np.testing.assert_allclose(pf.weights, before, rtol=1e-12)
+
+
+def test_pf_prediction_undoes_the_robots_motion() -> None:
+    pf = ParticleBearings(64, 3.0, RADIO, 0.0, np.random.default_rng(0))  # no process noise
+    pf.update(Observation(0, 0.0, (0.0, 0.0, 0.0), (), 2.0, False, {1: -60.0}), [1])
+    pf.positions[:] = (5.0, 0.0)  # neighbour certainly 5 m straight ahead
+    # robot drives 1 m forward and turns +90 degrees: the neighbour is now 4 m to its right
+    bearing = pf.step((1.0, 0.0, math.pi / 2), np.array([np.nan]))
+    np.testing.assert_allclose(pf.positions[0], np.tile([0.0, -4.0], (64, 1)), atol=1e-9)
+    assert bearing[0] == pytest.approx(-math.pi / 2)
+
+
+def test_systematic_resample_rows_matches_filterpy(monkeypatch: pytest.MonkeyPatch) -> None:
+    import filterpy.monte_carlo.resampling as fr
+
+    rng = np.random.default_rng(5)
+    weights = rng.random((6, 50)) ** 4
+    weights /= weights.sum(axis=1, keepdims=True)
+    offsets = rng.random(6)
+    ours = systematic_resample_rows(weights, offsets)
+    for row in range(6):
+        monkeypatch.setattr(fr, "random", lambda u=offsets[row]: u)
+        np.testing.assert_array_equal(ours[row], fr.systematic_resample(weights[row]))
+
+
+def test_oracle_error_matches_the_configured_noise() -> None:
+    oracle = OracleBearings(10.0, np.random.default_rng(3))
+    errors = _drive(oracle, {0: (6.0, 3.0), 1: (-4.0, -4.0)}, steps=500, seed=3, with_truth=True)
+    errs = np.array([math.degrees(e[n]) for e in errors for n in e])
+    # |N(0, 10 deg)|: mean 10 * sqrt(2/pi) = 7.98 deg
+    assert errs.mean() == pytest.approx(7.98, rel=0.1)
+
+
+def test_oracle_without_truth_is_a_clear_error() -> None:
+    oracle = make_estimator(ControllerConfig(bearing="oracle"), np.random.default_rng(0), DT)
+    obs = Observation(0, 0.0, (0.0, 0.0, 0.0), (), 2.0, False, {1: -50.0})
+    with pytest.raises(BearingUnavailable, match="bearing_truth"):
+        oracle.update(obs, [1])
+
+
+def test_oracle_zero_noise_is_the_truth() -> None:
+    oracle = OracleBearings(0.0, np.random.default_rng(0))
+    obs = Observation(0, 0.0, (0.0, 0.0, 0.0), (), 2.0, False, {1: -50.0}, {1: 0.7})
+    assert oracle.update(obs, [1]) == {1: pytest.approx(0.7)}
