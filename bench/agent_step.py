@@ -1,0 +1,69 @@
+"""Controller step time with k neighbours, pf and oracle bearings (DESIGN section 8).
+
+    python bench/agent_step.py [--json F] [--repeats N]
+
+Writes at least {"pf_20_neighbours_us", "oracle_20_neighbours_us"} (medians, microseconds).
+The observations are those of a robot driving and turning among k neighbours at 5-15 m.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import numpy as np
+
+from agent.controller import Controller
+from common import scenario as scen
+from common.messages import Observation
+
+from _common import report  # noqa: I001 - bench/ is run as a script folder
+
+NEIGHBOURS = (1, 5, 20, 50)
+
+
+def observations(k: int, n: int, seed: int = 0) -> list[Observation]:
+    rng = np.random.default_rng(seed)
+    sc = scen.load("office")
+    radio = sc.radio.nominal()
+    dist = rng.uniform(5.0, 15.0, k)
+    bearing = rng.uniform(-math.pi, math.pi, k)
+    out = []
+    for tick in range(n):
+        rssi = {j: float(radio.rssi(dist[j]) + rng.normal(0, 2.0)) for j in range(k)}
+        truth = {j: float(bearing[j]) for j in range(k)}
+        prox = tuple(float(v) for v in rng.uniform(0.5, 2.0, 16))
+        odom = (0.05 + 0.005 * rng.normal(), 0.0, 0.02 * rng.normal())
+        out.append(Observation(tick, 0.1 * tick, odom, prox, 2.0, False, rssi, truth))
+    return out
+
+
+def bench(bearing: str, k: int, repeats: int) -> np.ndarray:
+    sc = scen.load("office").with_overrides(**{"controller.bearing": bearing})
+    ctl = Controller(sc.controller, 999, 1, sc.dt_s)
+    obs = observations(k, repeats + 50)
+    it = iter(obs)
+    from _common import time_calls
+
+    return time_calls(lambda: ctl.step(next(it)), repeats, warmup=50)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", type=Path)
+    ap.add_argument("--repeats", type=int, default=2000)
+    args = ap.parse_args()
+    rows, figures = [], {}
+    for bearing in ("pf", "oracle"):
+        for k in NEIGHBOURS:
+            t = bench(bearing, k, args.repeats) * 1e6
+            med, p90 = float(np.median(t)), float(np.percentile(t, 90))
+            rows.append((f"{bearing}, {k} neighbours", med, p90))
+            figures[f"{bearing}_{k}_neighbours_us"] = round(med, 2)
+            figures[f"{bearing}_{k}_neighbours_p90_us"] = round(p90, 2)
+    report("agent step (Controller.step), one robot", rows, "us", figures, args.json)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,84 @@
+"""World step time: observations() + step() for N robots, office and open space (DESIGN section 8).
+
+    python bench/world_step.py [--json F] [--ticks T]
+
+Writes at least {"office_20_ms", "open_1000_ms"} (medians, milliseconds). Open space keeps a
+fixed density (robots uniform in a disc of radius 25 * sqrt(N) m: about 15 neighbours each
+within the 100 m range), so the figures show how cost grows with N.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import numpy as np
+
+from common import scenario as scen
+from common.messages import Command
+from worldserver.maps import load_map
+from worldserver.world import World
+
+from _common import report, time_calls  # noqa: I001
+
+CASES = (("office", 20), ("office", 100), ("open", 20), ("open", 100), ("open", 500), ("open", 1000))
+
+
+def make_world(kind: str, n: int, seed: int = 1) -> World:
+    sc = scen.load(kind).with_overrides(robots=n, seed=seed)
+    world_map = load_map(sc.map)
+    if kind == "open" and n > 20:  # spread them out at a fixed density instead of the spawn cluster
+        return World(sc, _spread_map(world_map, 25.0 * math.sqrt(n)))
+    if kind == "office" and n > 20:
+        sc = sc.with_overrides(**{"robot.spawn_spacing_m": 0.45})
+        return World(sc, _office_wide_spawn(world_map))
+    return World(sc, world_map)
+
+
+def _spread_map(world_map, radius: float):  # noqa: ANN001, ANN202
+    from dataclasses import replace
+
+    from shapely.geometry import Point
+
+    return replace(world_map, spawn=Point(0, 0).buffer(radius))
+
+
+def _office_wide_spawn(world_map):  # noqa: ANN001, ANN202
+    from dataclasses import replace
+
+    from shapely.geometry import box
+
+    return replace(world_map, spawn=box(13.0, 13.5, 99.0, 16.5))  # the whole corridor
+
+
+def bench(kind: str, n: int, ticks: int) -> np.ndarray:
+    world = make_world(kind, n)
+    rng = np.random.default_rng(0)
+    v = world.scenario.robot.max_speed_mps
+
+    def one() -> None:
+        obs = world.observations()
+        world.step({rid: Command(rid, world.tick, v, float(rng.normal())) for rid in obs})
+
+    return time_calls(one, ticks, warmup=10)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", type=Path)
+    ap.add_argument("--ticks", type=int, default=200)
+    args = ap.parse_args()
+    rows, figures = [], {}
+    for kind, n in CASES:
+        ticks = args.ticks if n <= 100 else max(20, args.ticks // 5)
+        t = bench(kind, n, ticks) * 1e3
+        med, p90 = float(np.median(t)), float(np.percentile(t, 90))
+        rows.append((f"{kind}, {n} robots", med, p90))
+        figures[f"{kind}_{n}_ms"] = round(med, 3)
+        figures[f"{kind}_{n}_p90_ms"] = round(p90, 3)
+    report("world step (observations + step)", rows, "ms", figures, args.json)
+
+
+if __name__ == "__main__":
+    main()
