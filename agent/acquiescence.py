@@ -23,6 +23,11 @@ produced (``Observation.odometry``, dx = forward displacement in the previous ro
    >= S_a, ``A = 0`` (so BS2 ends, or never starts, and BS1's aggregation can restore
    connectivity). This is a level, not an edge: it holds for as long as the count is low.
 4. A is capped at ``acquiescence_threshold``.
+5. Growing patience (beyond the paper, off by default): each time a BS2 episode ends, the
+   threshold is multiplied by ``acquiescence_growth`` (at most ``MAX_GROWTH`` times the
+   configured one). Exploration then dies down over time and BS1 relaxes the network into
+   a settled, connected configuration instead of robots wandering off forever; with
+   ``acquiescence_growth = 1`` this is exactly the paper's motivation.
 
 Switching (Fig. 3c) is done by :mod:`agent.behaviour_sets`: BS1 -> BS2 when A reaches
 ``acquiescence_threshold`` (if ``bs2`` is on), BS2 -> BS1 when A is back to 0. A robot held
@@ -30,7 +35,8 @@ still by a wall therefore enters BS2 after ``threshold`` seconds and returns to 
 ``threshold / decay`` seconds later.
 
 Parameters: ``acquiescence_threshold``, ``acquiescence_decay_per_s``,
-``acquiescence_progress_ok``, ``acquiescence_min_neighbours``, ``max_speed_mps``.
+``acquiescence_progress_ok``, ``acquiescence_min_neighbours``, ``acquiescence_growth``,
+``max_speed_mps``.
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ from enum import Enum
 
 from common.scenario import ControllerConfig
 
+MAX_GROWTH = 10.0  # patience never grows past this multiple of the configured threshold
 MIN_DRIVE_FRACTION = 0.05  # below this commanded speed a tick says nothing about progress
 _EPS = 1e-9  # sums of dt drift by ulps: 200 x 0.1 must reach 20.0
 
@@ -57,6 +64,8 @@ class Acquiescence:
 
     def __init__(self, config: ControllerConfig, dt: float) -> None:
         self._threshold = config.acquiescence_threshold
+        self._max_threshold = MAX_GROWTH * config.acquiescence_threshold
+        self._growth = config.acquiescence_growth
         self._decay = config.acquiescence_decay_per_s
         self._progress_ok = config.acquiescence_progress_ok
         self._min_neighbours = config.acquiescence_min_neighbours
@@ -91,6 +100,8 @@ class Acquiescence:
             self.value = self._threshold
         elif self.value <= _EPS:
             self.value = 0.0
+            if bs2_running:  # this BS2 episode is over
+                self._threshold = min(self._threshold * self._growth, self._max_threshold)
         self._attempt = Attempt.NONE
         self._commanded = 0.0
         return self.value

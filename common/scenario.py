@@ -114,6 +114,12 @@ class ControllerConfig(_Frozen):
     heading_gain: float = Field(
         2.0, gt=0, le=100, description="1/s, turn rate per radian of heading error"
     )
+    acquiescence_growth: float = Field(
+        1.0,
+        ge=1.0,
+        le=10.0,
+        description="threshold multiplier after each BS2 episode (1 = the paper; >1 settles)",
+    )
     acquiescence_progress_ok: float = Field(
         0.8, gt=0, le=1, description="share of the commanded displacement that is full progress"
     )

@@ -3,8 +3,9 @@
 Both the zenoh server and the in-process transport drive an Episode the same way, in the same
 order (failures due -> observations -> commands -> step -> sample), which is what makes their
 lockstep results identical for a seed. It samples the paper's metrics once per simulated
-second, ends the run at max time or once coverage has stayed flat for the scenario's settle
-window, and assembles the `result.json` fields it owns (DESIGN section 4).
+second, ends the run at max time or once the network has settled (coverage flat within the
+scenario's tolerance and the fraction connected to the base unchanged, for a whole settle
+window), and assembles the `result.json` fields it owns (DESIGN section 4).
 """
 
 from __future__ import annotations
@@ -118,9 +119,13 @@ class Episode:
         t = self.world.t
         if t < max(sc.min_time_s, sc.settle_window_s):
             return False
-        window = [s.coverage_m2 for s in self.samples if s.t >= t - sc.settle_window_s]
-        top = max(window)
-        return top > 0 and (top - min(window)) / top <= sc.settle_tolerance
+        window = [s for s in self.samples if s.t >= t - sc.settle_window_s]
+        cover = [s.coverage_m2 for s in window]
+        connected = {s.connected_fraction for s in window}
+        top = max(cover)
+        # Settled: coverage flat and the graph's reach to the base unchanged for a whole window.
+        flat = top > 0 and (top - min(cover)) / top <= sc.settle_tolerance
+        return flat and len(connected) == 1
 
     @property
     def latest(self) -> Sample:
