@@ -54,7 +54,8 @@ def test_six_robots_as_seven_processes(tmp_path: Path) -> None:
     assert len({p["pid"] for p in procs}) == 7
     assert sorted(p["robot_id"] for p in procs if p["role"] == "agent") == [1, 2, 3, 4, 5, 6]
     assert [p["role"] for p in procs].count("world") == 1
-    assert result["transport"] == "zenoh" and result["ticks"] == 600
+    assert result["transport"] == "zenoh"
+    assert result["ticks"] == round(60 / result["dt_s"])
     assert result["sim_time_s"] == pytest.approx(60.0)
     assert len(result["robots_final"]) == 6
     assert result["coverage_m2"] > result["initial_coverage_m2"] * 0.99
@@ -77,7 +78,7 @@ def test_lockstep_same_seed_same_result_over_zenoh_and_inproc(tmp_path: Path) ->
         assert r.returncode == 0, r.stderr[-3000:]
         result = read_result(out)
         finals[transport] = result["robots_final"]
-        assert result["ticks"] == 400
+        assert result["ticks"] == round(40 / result["dt_s"])
     assert finals["zenoh"] == finals["inproc"]
     moved = [r for r in finals["inproc"] if abs(r["x"]) + abs(r["y"]) > 0]
     assert moved  # a real run, not an empty one

@@ -81,7 +81,7 @@ def test_lockstep_over_zenoh_with_claims_and_garbage(endpoint: str, agents: Agen
             wait_for(lambda: server._inbox.qsize() >= 3, 10, "the garbage to arrive")
             server.run()
         ep = server.episode
-        assert ep.world.tick == 50
+        assert ep.world.tick == round(5.0 / ep.scenario.dt_s)
         assert ep.rejected_messages >= 4
         assert ep.late_commands == 0
         assert set(ep.behaviour_sets) == {1, 2, 3}
