@@ -22,8 +22,13 @@ def time_calls(fn: Callable[[], object], repeats: int, warmup: int = 20) -> np.n
     return out
 
 
-def report(title: str, rows: list[tuple[str, float, float]], unit: str, figures: dict[str, float],
-           json_path: Path | None) -> None:
+def report(
+    title: str,
+    rows: list[tuple[str, float, float]],
+    unit: str,
+    figures: dict[str, float],
+    json_path: Path | None,
+) -> None:
     """Print a table of (case, median, p90) and write the figures as JSON if asked."""
     print(title)
     print(f"{'case':<34}{'median ' + unit:>16}{'p90 ' + unit:>14}")

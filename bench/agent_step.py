@@ -13,12 +13,11 @@ import math
 from pathlib import Path
 
 import numpy as np
+from _common import report
 
 from agent.controller import Controller
 from common import scenario as scen
 from common.messages import Observation
-
-from _common import report  # noqa: I001 - bench/ is run as a script folder
 
 NEIGHBOURS = (1, 5, 20, 50)
 

@@ -14,15 +14,21 @@ import math
 from pathlib import Path
 
 import numpy as np
+from _common import report, time_calls
 
 from common import scenario as scen
 from common.messages import Command
-from worldserver.maps import load_map
+from worldserver.maps import MapModel, load_map
 from worldserver.world import World
 
-from _common import report, time_calls  # noqa: I001
-
-CASES = (("office", 20), ("office", 100), ("open", 20), ("open", 100), ("open", 500), ("open", 1000))
+CASES = (
+    ("office", 20),
+    ("office", 100),
+    ("open", 20),
+    ("open", 100),
+    ("open", 500),
+    ("open", 1000),
+)
 
 
 def make_world(kind: str, n: int, seed: int = 1) -> World:
@@ -36,7 +42,7 @@ def make_world(kind: str, n: int, seed: int = 1) -> World:
     return World(sc, world_map)
 
 
-def _spread_map(world_map, radius: float):  # noqa: ANN001, ANN202
+def _spread_map(world_map: MapModel, radius: float) -> MapModel:
     from dataclasses import replace
 
     from shapely.geometry import Point
@@ -44,7 +50,7 @@ def _spread_map(world_map, radius: float):  # noqa: ANN001, ANN202
     return replace(world_map, spawn=Point(0, 0).buffer(radius))
 
 
-def _office_wide_spawn(world_map):  # noqa: ANN001, ANN202
+def _office_wide_spawn(world_map: MapModel) -> MapModel:
     from dataclasses import replace
 
     from shapely.geometry import box

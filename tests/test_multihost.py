@@ -1,0 +1,372 @@
+"""Multi-host runs: agents that claim their own ids, and a real run across network namespaces.
+
+The claim tests use real zenoh sessions in one process (a router, the world server as its
+client, agents as clients: the compose topology on loopback). The `multihost` test builds
+four hosts as network namespaces on a private bridge, and runs a router, the world server and
+two pairs of agents on them with only the endpoints a compose run uses (`tcp/router:7447`).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import psutil
+import pytest
+import zenoh
+
+from agent.drivers.sim import ClaimError, SimDriver
+from common import scenario as scen
+from common.zenoh_config import ZenohSettings, free_tcp_port
+from relayswarm.inproc import build_episode
+from relayswarm.processes import PARENT_ENV
+from tests.conftest import CLI, read_result, wait_for
+from worldserver.maps import load_map
+from worldserver.server import WorldServer, _Robot
+
+ROOT = Path(__file__).resolve().parents[1]
+CLIENT_CONF = ROOT / "deploy" / "zenoh-client.json5"
+
+# ------------------------------------------------------------------ claims over real sessions
+
+
+@dataclass
+class Swarm:
+    """A router, a world server (its client) serving claims in a thread, and agent drivers."""
+
+    endpoint: str
+    run_id: str = "claims"
+    robots: int = 3
+    server: WorldServer | None = None
+    drivers: list[SimDriver] = field(default_factory=list)
+
+    def start(self) -> None:
+        self._router = zenoh.open(ZenohSettings(mode="router", listen=(self.endpoint,)).to_config())
+        sc = scen.load("office").with_overrides(robots=self.robots, max_time_s=1.0, seed=3)
+        settings = ZenohSettings(mode="client", connect=(self.endpoint,))
+        self.server = WorldServer(build_episode(sc, load_map(sc.map), []), self.run_id, settings)
+        self.server.open()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    def _serve(self) -> None:  # the world's own loop before tick 0: claims, then presence
+        assert self.server is not None
+        while not self._stop.is_set():
+            self.server._serve_claims()
+            self.server._drain(0.02, None)
+
+    def agent(self, name: str | None, robot_id: int | None = None) -> SimDriver:
+        settings = ZenohSettings(mode="client", connect=(self.endpoint,), gossip=False)
+        driver = SimDriver(settings, self.run_id, robot_id, claim_timeout_s=20.0)
+        driver.name = name
+        self.drivers.append(driver)
+        driver.open()
+        return driver
+
+    def present(self) -> set[int]:
+        assert self.server is not None
+        return self.server.present()
+
+    def stop(self) -> None:
+        for d in self.drivers:
+            d.close()
+        self._stop.set()
+        self._thread.join(10)
+        if self.server is not None:
+            self.server.close()
+        self._router.close()
+
+
+@pytest.fixture
+def swarm() -> Iterator[Swarm]:
+    s = Swarm(f"tcp/127.0.0.1:{free_tcp_port()}")
+    s.start()
+    yield s
+    s.stop()
+
+
+def _rid(driver: SimDriver) -> int:
+    assert driver.assignment is not None
+    return driver.assignment.robot_id
+
+
+def test_a_restarted_agent_gets_its_old_id_back(swarm: Swarm) -> None:
+    alpha, beta = swarm.agent("alpha"), swarm.agent("beta")
+    assert (_rid(alpha), _rid(beta)) == (1, 2)
+    wait_for(lambda: swarm.present() == {1, 2}, 10, "both tokens")
+    alpha.close()  # alpha's process goes away ...
+    wait_for(lambda: swarm.present() == {2}, 10, "alpha's token to go")
+    gamma = swarm.agent("gamma")  # ... a newcomer takes a fresh id, not alpha's old one ...
+    assert _rid(gamma) == 3
+    again = swarm.agent("alpha")  # ... and alpha, restarted, gets 1 back
+    assert _rid(again) == 1
+    wait_for(lambda: swarm.present() == {1, 2, 3}, 10, "three tokens")
+    with pytest.raises(ClaimError, match="every robot id of this run is taken"):
+        swarm.agent("delta")
+    with pytest.raises(ClaimError, match="already claimed"):
+        swarm.agent("beta", robot_id=2)  # a duplicate of a live robot is refused
+
+
+def test_agents_sharing_a_host_name_get_distinct_ids(swarm: Swarm) -> None:
+    """Several agents on one machine share its host name: a name never steals a live id."""
+    results: list[int] = []
+    errors: list[BaseException] = []
+
+    def claim() -> None:
+        try:
+            results.append(_rid(swarm.agent(None)))  # default name: this host's
+        except BaseException as err:
+            errors.append(err)
+
+    threads = [threading.Thread(target=claim) for _ in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    assert not errors and sorted(results) == [1, 2, 3]
+
+
+def test_assign_rules_without_zenoh() -> None:
+    """Held ids, the same claim retried, and a token that came and went."""
+    sc = scen.load("office").with_overrides(robots=3, seed=1)
+    server = WorldServer(build_episode(sc, load_map(sc.map), []), "unit", ZenohSettings())
+    now = time.monotonic()
+    server.robots[1] = _Robot(now, pid=42, name="h", nonce="n1")  # claimed, no token yet
+    assert server._assign(None, "h", "n1") == 1  # the same claim again: its reply was late
+    assert server._assign(None, "h", "n2") == 2  # a sibling on host h: 1 is held
+    with pytest.raises(ValueError, match="already claimed"):
+        server._assign(1, "x", "n3")
+    server.robots[1].seen = True  # its token appeared ...
+    server.robots[1].present = False  # ... and went: the process died right after joining
+    assert server._assign(None, "h", "n4") == 1  # free at once, and h's
+    assert server._assign(None, "other", "n5") == 2  # others prefer ids nobody held
+    server.robots[1].claimed_at = now - 2 * WorldServer.CLAIM_HOLD_S
+    server.robots[1].seen = False  # a claim whose agent never showed up is freed in time
+    assert server._assign(None, "h", "n6") == 1
+
+
+# ------------------------------------------------------------------ network namespaces
+
+SUBNET = "10.231.7"  # private, and only on the bridge inside this test's own namespaces
+HOSTS = ("router", "world", "agents-a", "agents-b")
+
+
+@dataclass
+class Hosts:
+    """Network-namespace hosts on one bridge: role -> namespace name and address."""
+
+    ns: dict[str, str]
+    addr: dict[str, str]
+    router_endpoint: str
+
+
+def _ip(*args: str) -> None:
+    r = subprocess.run(["ip", *args], capture_output=True, text=True, timeout=20)
+    if r.returncode != 0:
+        raise RuntimeError(f"ip {' '.join(args)}: {r.stderr.strip()}")
+
+
+@pytest.fixture
+def hosts(request: pytest.FixtureRequest) -> Hosts:
+    """Namespaces `rs<pid>-sw` (the bridge) and one per role, each with eth0 on the bridge.
+
+    Everything lives inside namespaces this fixture creates (nothing in the root namespace),
+    so deleting them removes every veth and the bridge too; the finalizer does that even when
+    the test fails. Each host's /etc/hosts (ip netns exec's /etc/netns/NS/hosts) names the
+    router `router`, as docker's DNS does in compose.
+    """
+    if os.geteuid() != 0:
+        pytest.skip("creating network namespaces needs root (ip netns add)")
+    if shutil.which("ip") is None:
+        pytest.skip("the `ip` command (Debian package iproute2) is not installed")
+    prefix = f"rs{os.getpid()}-"
+    created: list[str] = []
+    etc_dirs: list[Path] = []
+    made_etc_netns = not Path("/etc/netns").exists()
+
+    def cleanup() -> None:
+        for ns in reversed(created):
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=20)
+        for d in etc_dirs:
+            shutil.rmtree(d, ignore_errors=True)
+        if made_etc_netns:
+            try:
+                Path("/etc/netns").rmdir()
+            except OSError:
+                pass
+
+    request.addfinalizer(cleanup)
+    switch = f"{prefix}sw"
+    try:
+        _ip("netns", "add", switch)
+    except RuntimeError as err:
+        pytest.skip(f"cannot create network namespaces here: {err}")
+    created.append(switch)
+    _ip("-n", switch, "link", "add", "br0", "type", "bridge")
+    _ip("-n", switch, "link", "set", "br0", "up")
+    ns: dict[str, str] = {}
+    addr: dict[str, str] = {}
+    for k, role in enumerate(HOSTS, start=1):
+        name = f"{prefix}{role}"
+        _ip("netns", "add", name)
+        created.append(name)
+        _ip("-n", name, "link", "set", "lo", "up")
+        _ip("-n", name, "link", "add", "eth0", "type", "veth", "peer", "name", f"p{k}")
+        _ip("-n", name, "link", "set", f"p{k}", "netns", switch)
+        _ip("-n", switch, "link", "set", f"p{k}", "master", "br0", "up")
+        _ip("-n", name, "addr", "add", f"{SUBNET}.{k}/24", "dev", "eth0")
+        _ip("-n", name, "link", "set", "eth0", "up")
+        ns[role], addr[role] = name, f"{SUBNET}.{k}"
+    endpoint = f"tcp/{addr['router']}:7447"
+    try:
+        for name in ns.values():
+            d = Path("/etc/netns") / name
+            d.mkdir(parents=True)
+            etc_dirs.append(d)
+            (d / "hosts").write_text(f"127.0.0.1 localhost\n{addr['router']} router\n")
+        endpoint = "tcp/router:7447"  # the compose endpoint, resolved on every host
+    except OSError:
+        pass  # /etc not writable: the router's address does the same job
+    return Hosts(ns, addr, endpoint)
+
+
+@dataclass
+class Procs:
+    """Processes started in namespaces; killed (the whole tree, by pid) after the test."""
+
+    logs: Path
+    started: list[tuple[str, subprocess.Popen[bytes]]] = field(default_factory=list)
+
+    def start(self, ns: str | None, label: str, *args: str) -> subprocess.Popen[bytes]:
+        """`relayswarm ARGS` on host ns (None: this process's own namespace)."""
+        log = (self.logs / f"{label}.log").open("wb")
+        env = os.environ | {PARENT_ENV: str(os.getpid())}  # they die with this test process
+        proc = subprocess.Popen(
+            [*(["ip", "netns", "exec", ns] if ns else []), *CLI, *args],
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env=env,
+        )
+        log.close()
+        self.started.append((label, proc))
+        return proc
+
+    def log(self, label: str) -> str:
+        path = self.logs / f"{label}.log"
+        return path.read_text(errors="replace") if path.exists() else ""
+
+    def all_logs(self) -> str:
+        return "\n".join(f"--- {lb}\n{self.log(lb)[-1500:]}" for lb, _ in self.started)
+
+    def kill_all(self) -> None:
+        for _, p in self.started:
+            try:
+                family = [psutil.Process(p.pid), *psutil.Process(p.pid).children(recursive=True)]
+            except psutil.NoSuchProcess:
+                family = []
+            for q in family:
+                try:
+                    q.kill()
+                except psutil.NoSuchProcess:
+                    pass
+            p.wait(timeout=10)
+
+
+@pytest.fixture
+def procs(tmp_path: Path) -> Iterator[Procs]:
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    p = Procs(logs)
+    yield p
+    p.kill_all()
+
+
+RUN = ("--robots", "4", "--max-time", "20", "--seed", "5")
+
+
+@pytest.mark.multihost
+@pytest.mark.timeout(180)
+def test_world_router_and_agents_on_four_hosts_match_a_single_host_run(
+    hosts: Hosts, procs: Procs, tmp_path: Path
+) -> None:
+    # The single-host reference runs meanwhile, in this process's own namespace.
+    ref_out = tmp_path / "ref"
+    ref = procs.start(
+        None, "reference", "run", "--transport", "inproc", *RUN, "--out", str(ref_out)
+    )
+    ep = hosts.router_endpoint
+    listen = f"tcp/{hosts.addr['router']}:7447"
+    router = procs.start(hosts.ns["router"], "router", "router", "--listen", listen)
+    wait_for(
+        lambda: "listening on" in procs.log("router") or router.poll() is not None,
+        30,
+        "the router to listen",
+    )
+    assert router.poll() is None, procs.log("router")
+    out = tmp_path / "mh"
+    client = ("--connect", ep, "--zenoh-config", str(CLIENT_CONF))
+    world = procs.start(
+        hosts.ns["world"],
+        "world",
+        "world",
+        *client,
+        *RUN,
+        "--run-id",
+        "mh",
+        "--wait-timeout",
+        "60",
+        "--out",
+        str(out),
+    )
+    agents = [
+        procs.start(hosts.ns[host], f"agent-{host}-{k}", "agent", *client, "--run-id", "mh")
+        for host in ("agents-a", "agents-b")
+        for k in range(2)
+    ]
+    try:
+        world.wait(timeout=120)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the world server did not finish:\n" + procs.all_logs())
+    assert world.returncode == 0, procs.all_logs()
+    assert all(a.poll() is None for a in agents), procs.all_logs()  # nobody fell over
+
+    result = read_result(out)
+    assert result["transport"] == "zenoh" and result["ticks"] == round(20 / result["dt_s"])
+    by_pid = {p["pid"]: p["robot_id"] for p in result["processes"] if p["role"] == "agent"}
+    assert set(by_pid) == {a.pid for a in agents}, "every robot is one of our agent processes"
+    assert sorted(by_pid.values()) == [1, 2, 3, 4], "each agent claimed its own id"
+    assert result["late_commands"] == 0
+
+    assert ref.wait(timeout=120) == 0, procs.log("reference")
+    reference = read_result(ref_out)
+    assert sorted(result["robots_final"], key=lambda r: r["id"]) == sorted(
+        reference["robots_final"], key=lambda r: r["id"]
+    )
+    assert result["coverage_m2"] == reference["coverage_m2"]
+
+    for a in agents:  # agents stop cleanly when asked, as `docker compose down` asks
+        a.terminate()
+    for a in agents:
+        assert a.wait(timeout=30) == 0, procs.all_logs()
+
+
+def test_the_namespace_test_is_skipped_with_its_reason_when_not_root() -> None:
+    """Without root the netns test reports a skip and why, never a silent pass."""
+    code = (
+        "import os, sys, pytest; os.geteuid = lambda: 1000; "
+        "sys.exit(pytest.main(['-q', '-rs', '-m', 'multihost', '-p', 'no:cacheprovider', "
+        "'tests/test_multihost.py']))"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT
+    )
+    assert "1 skipped" in r.stdout and "needs root" in r.stdout, r.stdout[-2000:]
