@@ -1,0 +1,78 @@
+# relayswarm over several containers (or machines): a zenoh router, the world server, N agents.
+#
+#   docker compose up --build --scale agent=20 --exit-code-from world
+#   docker compose cp world:/runs ./runs          # result.json and final.png of the run
+#   docker compose down
+#
+# Every setting comes from the environment (or an .env file beside this one); defaults:
+#   RELAYSWARM_ROBOTS=20              robots the world simulates and waits for (and agents started)
+#   RELAYSWARM_SCENARIO=office        open, office, or a .toml path inside the world container
+#   RELAYSWARM_RUN_ID=compose         the <run> part of every key
+#   RELAYSWARM_ROUTER=tcp/router:7447 the endpoint the world and every agent connect to
+#   RELAYSWARM_ROUTER_PORT=7447       host port the router is published on, for robots elsewhere
+#   RELAYSWARM_WORLD_ARGS=            more `relayswarm world` options, e.g. "--seed 3 --max-time 60"
+# Multicast scouting does not cross docker networks: every endpoint here is explicit.
+
+name: relayswarm
+
+x-relayswarm: &relayswarm
+  image: relayswarm:latest
+  build:
+    context: .
+    dockerfile: deploy/Dockerfile
+  init: true
+  depends_on:
+    - router
+  networks:
+    - swarm
+
+services:
+  router:
+    # zenohd, the same zenoh release as the eclipse-zenoh Python package relayswarm pins.
+    image: eclipse/zenoh:1.10.2
+    init: true
+    command: ["-c", "/etc/zenoh/router.json5"]
+    volumes:
+      - ./deploy/zenoh-router.json5:/etc/zenoh/router.json5:ro
+    ports:
+      - "${RELAYSWARM_ROUTER_PORT:-7447}:7447/tcp"
+    restart: unless-stopped
+    networks:
+      - swarm
+
+  world:
+    <<: *relayswarm
+    # A client of the router: no listening socket of its own.
+    command: >-
+      world
+      --connect ${RELAYSWARM_ROUTER:-tcp/router:7447}
+      --zenoh-config /etc/relayswarm/zenoh-client.json5
+      --run-id ${RELAYSWARM_RUN_ID:-compose}
+      --scenario ${RELAYSWARM_SCENARIO:-office}
+      --robots ${RELAYSWARM_ROBOTS:-20}
+      --out /runs/${RELAYSWARM_RUN_ID:-compose}
+      ${RELAYSWARM_WORLD_ARGS:-}
+    volumes:
+      - runs:/runs
+
+  agent:
+    <<: *relayswarm
+    # No --robot-id: each agent claims a free id from the world. Its name is the container's
+    # host name, so a restarted container gets its old id back while that id is free.
+    command:
+      - agent
+      - --connect
+      - ${RELAYSWARM_ROUTER:-tcp/router:7447}
+      - --zenoh-config
+      - /etc/relayswarm/zenoh-client.json5
+      - --run-id
+      - ${RELAYSWARM_RUN_ID:-compose}
+    deploy:
+      replicas: ${RELAYSWARM_ROBOTS:-20}
+    restart: on-failure:3
+
+networks:
+  swarm: {}
+
+volumes:
+  runs: {}
