@@ -42,10 +42,21 @@ class ZenohSettings:
     gossip: bool = True
     config_file: Path | None = None
     extra: dict[str, object] = field(default_factory=dict)  # json5 path -> value, applied last
+    # Mutual TLS (secure mode): the CA that signed the router, and this session's own
+    # certificate and key, presented to the router, whose access control keys on its CN.
+    tls_ca: Path | None = None
+    tls_cert: Path | None = None
+    tls_key: Path | None = None
 
     def __post_init__(self) -> None:
         for e in (*self.listen, *self.connect):
             check_endpoint(e)
+        tls = (self.tls_ca, self.tls_cert, self.tls_key)
+        if any(tls) and not all(tls):
+            raise ValueError("TLS needs all three of the CA, the certificate and the key")
+        for f in tls:
+            if f is not None and not f.is_file():
+                raise ValueError(f"TLS file {f} does not exist")
 
     def to_config(
         self,
@@ -66,6 +77,18 @@ class ZenohSettings:
             conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
         if self.connect:
             conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        if self.tls_ca is not None:
+            tls = {
+                "root_ca_certificate": self.tls_ca,
+                "connect_certificate": self.tls_cert,
+                "connect_private_key": self.tls_key,
+                "enable_mtls": True,
+            }
+            for name, value in tls.items():
+                conf.insert_json5(
+                    f"transport/link/tls/{name}",
+                    json.dumps(value if isinstance(value, bool) else str(value)),
+                )
         for path, value in self.extra.items():
             conf.insert_json5(path, json.dumps(value))
         return conf

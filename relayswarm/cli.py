@@ -7,6 +7,7 @@ Exit status: 0 for a finished run; 2 for a bad option, scenario or map (one line
 from __future__ import annotations
 
 import os
+import re
 import signal
 import sys
 import threading
@@ -86,6 +87,14 @@ ConnectOpt = Annotated[
 ZenohConfigOpt = Annotated[
     Path | None, typer.Option("--zenoh-config", help="a zenoh json5 config file to start from")
 ]
+CertsOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--certs",
+        help="secure mode: a directory from `relayswarm certs`; connect over mutual TLS "
+        "to the secure router with this party's certificate",
+    ),
+]
 
 
 def _options(**kw: object):
@@ -142,6 +151,16 @@ def run(
     out: Annotated[
         Path | None, typer.Option(help="output folder (default: a new folder under ./runs/)")
     ] = None,
+    secure: Annotated[
+        bool,
+        typer.Option("--secure", help="through a zenoh router with mutual TLS and access control"),
+    ] = False,
+    certs: Annotated[
+        Path | None,
+        typer.Option(
+            "--certs", help="with --secure: certificates to use (default: new ones in OUT/certs)"
+        ),
+    ] = None,
 ) -> None:
     """Deploy a swarm: a world server and one OS process per robot -> result.json, final.png."""
     from relayswarm.runconfig import UsageError, resolve
@@ -167,6 +186,12 @@ def run(
         rid = keys.check_run_id(run_id or f"run{os.getpid()}{int(time.time()) % 100000}")
         for e in (*(listen or ()), *(connect or ())):
             check_endpoint(e)
+        if certs is not None and not secure:
+            raise ValueError("--certs goes with --secure")
+        if secure:
+            from relayswarm.secure import check_run_options
+
+            check_run_options(transport.value, listen or (), connect or (), certs, sc.robots)
     except (UsageError, ValueError) as err:
         raise _usage(str(err)) from None
     out_dir = out or _default_out(scenario, sc.seed)
@@ -180,7 +205,16 @@ def run(
 
         signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
         try:
-            result = run_zenoh(opts, sc, out_dir, rid, tuple(listen or ()), tuple(connect or ()))
+            result = run_zenoh(
+                opts,
+                sc,
+                out_dir,
+                rid,
+                tuple(listen or ()),
+                tuple(connect or ()),
+                secure=secure,
+                certs_dir=certs,
+            )
         except RunFailed as err:
             typer.echo(f"error: {err}", err=True)
             raise typer.Exit(1) from None
@@ -250,6 +284,7 @@ def world(
     listen: ListenOpt = None,
     connect: ConnectOpt = None,
     zenoh_config: ZenohConfigOpt = None,
+    certs: CertsOpt = None,
     expect: Annotated[
         int | None, typer.Option(min=1, help="robots to wait for before tick 0 (default: all)")
     ] = None,
@@ -280,10 +315,19 @@ def world(
         sc, world_map, failures = resolve(opts)
         from common.zenoh_config import ZenohSettings
 
+        # Connected to a router and told nothing to listen on, the world is a client of it:
+        # no listening socket (a peer would listen on every interface, past the router's ACL).
+        tls = {}
+        if certs is not None:
+            from relayswarm import secure
+
+            tls = secure.tls_fields(secure.party_identity(certs, "world", listen, connect))
         settings = ZenohSettings(
-            listen=tuple(listen or ("tcp/127.0.0.1:7447",)),
+            mode="client" if connect and not listen else "peer",
+            listen=tuple(listen or (() if connect else ("tcp/127.0.0.1:7447",))),
             connect=tuple(connect or ()),
             config_file=zenoh_config,
+            **tls,
         )
         from common import keys
 
@@ -308,12 +352,21 @@ def agent(
     connect: ConnectOpt = None,
     listen: ListenOpt = None,
     zenoh_config: ZenohConfigOpt = None,
+    certs: CertsOpt = None,
     zenoh_mode: Annotated[
         str, typer.Option("--zenoh-mode", help="client (default) or peer")
     ] = "client",
     claim_timeout: Annotated[
         float, typer.Option(help="seconds to wait for the world server")
     ] = 60.0,
+    name: Annotated[
+        str | None,
+        typer.Option(
+            "--name",
+            help="stable identity for the claim (default: the host name); a restart "
+            "with the same name gets its old id back if free",
+        ),
+    ] = None,
 ) -> None:
     """One robot: the agent program with the simulator driver."""
     from relayswarm.processes import die_with_parent
@@ -326,20 +379,32 @@ def agent(
 
     try:
         keys.check_run_id(run_id)
+        if name is not None and not re.fullmatch(r"[A-Za-z0-9_.:-]{1,64}", name):
+            raise ValueError(f"--name {name!r} must be 1-64 of letters, digits, '_.:-'")
         if zenoh_mode not in ("client", "peer"):
             raise ValueError(f"--zenoh-mode must be client or peer, got {zenoh_mode!r}")
+        tls = {}
+        if certs is not None:  # robot K's certificate; without --robot-id it decides K
+            from relayswarm import secure
+
+            robot_id, ident = secure.agent_identity(certs, robot_id)
+            secure.party_identity(certs, ident.cert.stem, listen, connect, zenoh_mode)
+            tls = secure.tls_fields(ident)
         settings = ZenohSettings(
             mode=zenoh_mode,
             connect=tuple(connect or ("tcp/127.0.0.1:7447",)),  # type: ignore[arg-type]
             listen=tuple(listen or ()),
             gossip=False,
             config_file=zenoh_config,
+            **tls,
         )
     except ValueError as err:
         raise _usage(str(err)) from None
     stop = _stop_event()
     try:
-        stats = run_agent(SimDriver(settings, run_id, robot_id, claim_timeout), stop)
+        driver = SimDriver(settings, run_id, robot_id, claim_timeout)
+        driver.name = name
+        stats = run_agent(driver, stop)
     except ClaimError as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(1) from None
@@ -347,6 +412,87 @@ def agent(
         f"agent done: {stats.steps} steps, {stats.repeats} repeats, "
         f"{stats.stale_stops} stale stops, "
         f"{stats.rejected} rejected"
+    )
+
+
+@app.command()
+def router(
+    listen: Annotated[
+        list[str] | None,
+        typer.Option("--listen", help="endpoint to listen on (default tcp/0.0.0.0:7447)"),
+    ] = None,
+    connect: ConnectOpt = None,
+    zenoh_config: ZenohConfigOpt = None,
+) -> None:
+    """A zenoh router, for machines without zenohd: worlds and agents connect to it."""
+    from common.zenoh_config import ZenohSettings
+    from relayswarm.processes import die_with_parent
+    from relayswarm.router import serve
+
+    die_with_parent()
+    try:
+        settings = ZenohSettings(
+            mode="router",
+            listen=tuple(listen or ("tcp/0.0.0.0:7447",)),
+            connect=tuple(connect or ()),
+            config_file=zenoh_config,
+        )
+    except ValueError as err:
+        raise _usage(str(err)) from None
+    raise typer.Exit(serve(settings, _stop_event()))
+
+
+@app.command(name="certs")
+def make_certs(
+    directory: Annotated[Path, typer.Argument(help="where to write the CA and certificates")],
+    robots: Annotated[int, typer.Option(min=1, max=5000, help="robot-1 .. robot-N")] = 20,
+    host: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--host", help="the router's host name or IP (repeatable; default 127.0.0.1, localhost)"
+        ),
+    ] = None,
+    days: Annotated[int, typer.Option(min=1, max=3650, help="validity in days")] = 365,
+    force: Annotated[bool, typer.Option(help="replace an existing CA in DIRECTORY")] = False,
+    run_id: Annotated[
+        str | None,
+        typer.Option("--run-id", help="also write DIRECTORY/router.json5 with this run's ACL"),
+    ] = None,
+    listen: Annotated[
+        list[str] | None,
+        typer.Option("--listen", help="with --run-id: the router's endpoints (tls/0.0.0.0:7447)"),
+    ] = None,
+) -> None:
+    """A CA and one certificate per robot (CN robot-K), the world, the operator and the router."""
+    from common import keys
+    from relayswarm import certs as rcerts
+    from relayswarm import secure
+
+    if (directory / f"{rcerts.CA}.pem").exists() and not force:
+        raise _usage(
+            f"{directory} already holds a CA: certificates signed by it would stop working "
+            "(--force to replace it)"
+        )
+    try:
+        if run_id is not None:
+            keys.check_run_id(run_id)
+            for e in listen or ():
+                if not e.startswith("tls/"):
+                    raise ValueError(f"--listen: the secure router listens on tls/ only, not {e!r}")
+        elif listen:
+            raise ValueError("--listen goes with --run-id (it is the router's)")
+        names = rcerts.make_all(directory, robots, tuple(host or rcerts.DEFAULT_HOSTS), days)
+        if run_id is not None:
+            conf = secure.router_config(
+                directory.resolve(), listen or ["tls/0.0.0.0:7447"], run_id, robots
+            )
+            secure.write_router_config(directory / "router.json5", conf)
+    except (ValueError, OSError) as err:
+        raise _usage(str(err)) from None
+    typer.echo(
+        f"wrote a CA and {len(names)} certificates to {directory} "
+        f"(router, world, operator, robot-1..robot-{robots}); keep ca.key off the robots"
+        + (f"; router.json5 for run {run_id!r}" if run_id is not None else "")
     )
 
 

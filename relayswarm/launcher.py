@@ -39,9 +39,12 @@ def _tail(path: Path, lines: int = 15) -> str:
         return "(no log)"
 
 
-def _open_client(endpoint: str, world_proc: Any, world_log: Path, timeout_s: float = 30.0) -> Any:
+def _open_client(
+    settings: ZenohSettings, world_proc: Any, world_log: Path, timeout_s: float = 30.0
+) -> Any:
     import zenoh
 
+    endpoint = ", ".join(settings.connect)
     deadline = time.monotonic() + timeout_s
     while True:
         if world_proc.poll() is not None:
@@ -49,7 +52,7 @@ def _open_client(endpoint: str, world_proc: Any, world_log: Path, timeout_s: flo
                 f"the world server exited with status {world_proc.returncode}:\n{_tail(world_log)}"
             )
         try:
-            return zenoh.open(ZenohSettings(mode="client", connect=(endpoint,)).to_config())
+            return zenoh.open(settings.to_config())
         except zenoh.ZError:
             if time.monotonic() > deadline:
                 raise RunFailed(
@@ -86,7 +89,10 @@ def run_zenoh(
     listen: tuple[str, ...] = (),
     connect: tuple[str, ...] = (),
     console: Console | None = None,
+    secure: bool = False,
+    certs_dir: Path | None = None,
 ) -> dict[str, Any]:
+    """The whole run; `secure`: every session a mutual-TLS client of an ACL router instead."""
     import json
 
     console = console or Console(stderr=True)
@@ -95,30 +101,39 @@ def run_zenoh(
     session = None
     launched_at = time.time()
     try:
+        world_net = ["--listen", world_ep]
+        for e in listen:
+            world_net += ["--listen", e]
+        for e in connect:
+            world_net += ["--connect", e]
+        agent_net = ["--connect", world_ep]
+        observer = ZenohSettings(mode="client", connect=(world_ep,))
+        sec = None
+        if secure:  # nobody listens but the router (a listening peer bypasses its ACL)
+            from relayswarm.secure import prepare
+
+            sec = prepare(group, out_dir, run_id, scenario.robots, certs_dir, listen)
+            world_net = agent_net = sec.party_args()
+            observer = sec.observer
         args = [
             "world",
             *opts.as_args(),
             "--run-id",
             run_id,
-            "--listen",
-            world_ep,
+            *world_net,
             "--expect",
             str(scenario.robots),
             "--out",
             str(out_dir),
         ]
-        for e in listen:
-            args += ["--listen", e]
-        for e in connect:
-            args += ["--connect", e]
         world = group.spawn("world", None, args, env={LAUNCHED_AT_ENV: repr(launched_at)})
-        session = _open_client(world_ep, world.proc, world.log)
+        session = _open_client(observer, world.proc, world.log)
         _wait_world_token(session, run_id, world.proc, world.log)
         for rid in range(1, scenario.robots + 1):
             group.spawn(
                 "agent",
                 rid,
-                ["agent", "--run-id", run_id, "--connect", world_ep, "--robot-id", str(rid)],
+                ["agent", "--run-id", run_id, *agent_net, "--robot-id", str(rid)],
             )
         states: queue.SimpleQueue[bytes] = queue.SimpleQueue()
         sub = session.declare_subscriber(
@@ -133,6 +148,8 @@ def run_zenoh(
         result_path = out_dir / "result.json"
         result = json.loads(result_path.read_text())
         result["processes"] = group.records()
+        if sec is not None:
+            result["secure"] = sec.summary()
         from relayswarm.report import write_result
 
         write_result(out_dir, result)

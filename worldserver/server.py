@@ -39,6 +39,9 @@ class _Robot:
     claimed_at: float
     pid: int | None = None
     present: bool = False
+    name: str | None = None  # the claimant's stable identity (its host name by default)
+    seen: bool = False  # its liveliness token has appeared since the claim
+    nonce: str | None = None  # the claim's own token: the same claim retried gets the same id
 
 
 @dataclass
@@ -107,27 +110,56 @@ class WorldServer:
 
     # ------------------------------------------------------------ claims and presence
 
+    CLAIM_HOLD_S = 10.0  # an id claimed but whose token has not appeared yet stays held this long
+
     def _serve_claims(self) -> None:
+        """Answer id claims (parameters ``pid``; optional ``id``, ``name``, ``nonce``).
+
+        ``name`` is the agent's stable identity (its host name unless given): the world
+        remembers which ids each name held, so an agent that restarts gets its old id back
+        when that id is free. ``nonce`` is one claim's own token: an agent that retries
+        because a reply was late gets the id it was already given, not a second one.
+        """
+        for r in self.robots.values():
+            r.seen = r.seen or r.present
         while (query := self._claims.try_recv()) is not None:
             params = query.parameters
             pid = params.get("pid")
             wanted = params.get("id")
+            name = params.get("name")
+            nonce = params.get("nonce")
             try:
-                rid = self._assign(int(wanted) if wanted is not None else None)
+                for label, v in (("agent name", name), ("claim nonce", nonce)):
+                    if v is not None and not (0 < len(v) <= 64 and v.isprintable()):
+                        raise ValueError(f"{label} {v!r} must be 1-64 printable characters")
+                rid = self._assign(int(wanted) if wanted is not None else None, name, nonce)
             except ValueError as err:
                 query.reply_err(str(err).encode())
                 continue
-            self.robots[rid] = _Robot(time.monotonic(), int(pid) if pid and pid.isdigit() else None)
+            ipid = int(pid) if pid and pid.isdigit() else None
+            self.robots[rid] = _Robot(time.monotonic(), ipid, name=name, nonce=nonce)
             sc = self.episode.scenario
             claim = Claim(rid, sc.seed, sc.dt_s, sc.controller.model_dump(mode="json"))
             query.reply(keys.world_claim(self.run_id), encode(claim))
 
-    def _assign(self, wanted: int | None) -> int:
+    def _assign(self, wanted: int | None, name: str | None = None, nonce: str | None = None) -> int:
+        """A free id: the asked-for one, else one this name held before, else a fresh one.
+
+        Held: a live token, or a claim younger than CLAIM_HOLD_S whose token has not shown up
+        yet. Fresh ids (no other name held them) go first, so a restarting agent's old id
+        is still free when it comes back.
+        """
         world = self.episode.world
+        now = time.monotonic()
+        if nonce is not None:  # the same claim again: its reply came too late
+            for rid, r in self.robots.items():
+                pending = not r.present and not r.seen and now - r.claimed_at < self.CLAIM_HOLD_S
+                if pending and r.nonce == nonce and wanted in (None, rid):
+                    return rid
         held = {
             rid
             for rid, r in self.robots.items()
-            if r.present or time.monotonic() - r.claimed_at < 10.0
+            if r.present or (not r.seen and now - r.claimed_at < self.CLAIM_HOLD_S)
         }
         if wanted is not None:
             if wanted not in world.robot_ids:
@@ -139,10 +171,17 @@ class WorldServer:
             if not world.alive[wanted]:
                 raise ValueError(f"robot {wanted} is dead in this run")
             return wanted
-        for rid in world.robot_ids:
-            if rid not in held and world.alive[rid]:
-                return rid
-        raise ValueError("every robot id of this run is taken")
+        free = [rid for rid in world.robot_ids if rid not in held and world.alive[rid]]
+        if not free:
+            raise ValueError("every robot id of this run is taken")
+
+        def owner(rid: int) -> str | None:
+            r = self.robots.get(rid)
+            return r.name if r is not None else None
+
+        mine = [rid for rid in free if name is not None and owner(rid) == name]
+        fresh = [rid for rid in free if owner(rid) is None]
+        return (mine or fresh or free)[0]
 
     def _drain(self, timeout: float, tick: int | None) -> None:
         """Handle everything that arrived; wait up to timeout for the first item."""

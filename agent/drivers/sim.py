@@ -75,8 +75,19 @@ class SimDriver:
         self.assignment = Assignment(rid, claim.seed, claim.dt, controller)
         return self.assignment
 
+    # The claim's stable identity: set before open(); None means this machine's host name.
+    # The world gives a returning name back the id it held, when that id is free.
+    name: str | None = None
+
     def _claim(self) -> Claim:
-        params = f"pid={os.getpid()}" + ("" if self._wanted is None else f";id={self._wanted}")
+        import re
+        import secrets
+        import socket
+
+        name = self.name or re.sub(r"[^A-Za-z0-9_.:-]", "_", socket.gethostname())[:64] or "agent"
+        # nonce: this claim's own token, the same on every retry below (see WorldServer claims)
+        params = f"pid={os.getpid()};name={name};nonce={secrets.token_hex(8)}"
+        params += "" if self._wanted is None else f";id={self._wanted}"
         deadline = time.monotonic() + self._claim_timeout
         last_error = "no world server answered"
         while time.monotonic() < deadline:
