@@ -37,7 +37,10 @@ def serve(
     token = server._session.liveliness().declare_token(keys.world_alive(run_id))
     try:
         print(
-            f"world {run_id!r} listening on {', '.join(settings.listen)}; "
+            f"world {run_id!r} "
+            + (f"listening on {', '.join(settings.listen)}" if settings.listen else "")
+            + (f" connected to {', '.join(settings.connect)}" if settings.connect else "")
+            + "; "
             f"waiting for {expect} robots",
             flush=True,
         )

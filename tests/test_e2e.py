@@ -122,3 +122,16 @@ def test_no_orphans_when_the_launcher_is_stopped(
         30,
         "every child process to exit",
     )
+
+
+def test_realtime_mode_paces_itself_and_robots_act(tmp_path: Path) -> None:
+    out = tmp_path / "rt"
+    r = relayswarm(
+        "run", "--mode", "realtime", "--robots", "3", "--max-time", "4", "--out", str(out)
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    result = read_result(out)
+    assert result["mode"] == "realtime" and result["sim_time_s"] == pytest.approx(4.0)
+    # a realtime world never runs ahead of the wall clock (realtime_factor 1)
+    assert result["wall_time_s"] >= 0.9 * result["sim_time_s"]
+    assert result["distance_travelled_m"] > 0.1  # the robots acted on their latest readings

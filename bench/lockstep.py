@@ -1,0 +1,190 @@
+"""Lockstep runs end to end: start-up, ticks per wall second and memory (PSS) against N.
+
+For each robot count N this runs ``python -m relayswarm run --scenario office --robots N``
+as a subprocess, once over zenoh (one OS process per robot) and once with
+``--transport inproc`` (one process), samples the PSS of the launcher and all its
+descendants with psutil while it runs, then reads ``result.json``.
+
+    python bench/lockstep.py                       # N = 20 50 100, 60 simulated seconds
+    python bench/lockstep.py --robots 20 --json /tmp/lockstep.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import psutil
+
+MIB = 1024 * 1024
+
+
+def _tree(root: psutil.Process) -> list[psutil.Process]:
+    """The root process and every live descendant."""
+    try:
+        return [root, *root.children(recursive=True)]
+    except psutil.NoSuchProcess:
+        return []
+
+
+def _pss(proc: psutil.Process) -> int | None:
+    """Proportional set size in bytes, or None if the process is gone or unreadable."""
+    try:
+        return proc.memory_full_info().pss
+    except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
+        return None
+
+
+def _kill_tree(root: psutil.Process) -> None:
+    """SIGKILL the root and its descendants, by pid."""
+    procs = _tree(root)
+    for proc in reversed(procs):
+        try:
+            proc.kill()
+        except psutil.NoSuchProcess:
+            pass
+    psutil.wait_procs(procs, timeout=10)
+
+
+def run_once(transport: str, robots: int, max_time: float, timeout: float) -> dict:
+    """One run; returns its figures (or an ``error`` entry) and the sampled memory."""
+    out = Path(tempfile.mkdtemp(prefix=f"lockstep_{transport}_{robots}_"))
+    cmd = [
+        sys.executable,
+        "-m",
+        "relayswarm",
+        "run",
+        "--scenario",
+        "office",
+        "--robots",
+        str(robots),
+        "--max-time",
+        str(max_time),
+        "--transport",
+        transport,
+        "--out",
+        str(out),
+    ]
+    log = (out / "launcher.log").open("wb")
+    t0 = time.perf_counter()
+    popen = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    root = psutil.Process(popen.pid)
+    peak_total = 0
+    per_pid: dict[int, list[int]] = {}
+    error = None
+    try:
+        while popen.poll() is None:
+            if time.perf_counter() - t0 > timeout:
+                error = f"timeout after {timeout:.0f} s"
+                break
+            total = 0
+            for proc in _tree(root):
+                pss = _pss(proc)
+                if pss is not None:
+                    total += pss
+                    per_pid.setdefault(proc.pid, []).append(pss)
+            peak_total = max(peak_total, total)
+            time.sleep(0.5)
+    except BaseException:
+        _kill_tree(root)
+        raise
+    finally:
+        log.close()
+    if error is not None:
+        _kill_tree(root)
+    elif popen.returncode != 0:
+        error = f"exit status {popen.returncode} (see {out / 'launcher.log'})"
+    elapsed = time.perf_counter() - t0
+    fig: dict = {"transport": transport, "robots": robots, "elapsed_s": elapsed}
+    result_path = out / "result.json"
+    if error is None and not result_path.exists():
+        error = f"no result.json in {out}"
+    if error is not None:
+        fig["error"] = error
+        return fig
+    res = json.loads(result_path.read_text())
+    procs = res.get("processes") or []
+    agent_pids = {p["pid"] for p in procs if p.get("role") == "agent"}
+    agent_medians = [statistics.median(v) for pid, v in per_pid.items() if pid in agent_pids]
+    fig.update(
+        ticks=res["ticks"],
+        wall_time_s=res["wall_time_s"],
+        startup_s=res["startup_s"],
+        ticks_per_s=res["ticks"] / res["wall_time_s"],
+        processes=len({p["pid"] for p in procs}),
+        pss_mib=peak_total / MIB,
+        agent_pss_mib=statistics.median(agent_medians) / MIB if agent_medians else None,
+    )
+    return fig
+
+
+def _cell(value: object, fmt: str) -> str:
+    return "-" if value is None else format(value, fmt)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--robots", type=int, nargs="+", default=[20, 50, 100])
+    parser.add_argument("--max-time", type=float, default=60.0, help="simulated seconds")
+    parser.add_argument("--timeout", type=float, default=900.0, help="wall seconds per run")
+    parser.add_argument("--transports", nargs="+", default=["zenoh", "inproc"])
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args()
+
+    rows = []
+    figures: dict[str, float | str | None] = {}
+    for robots in args.robots:
+        for transport in args.transports:
+            print(f"running {transport} N={robots} ...", flush=True)
+            fig = run_once(transport, robots, args.max_time, args.timeout)
+            rows.append(fig)
+            key = f"{transport}_{robots}"
+            if "error" in fig:
+                print(f"  FAILED: {fig['error']}", flush=True)
+                figures[f"{key}_error"] = fig["error"]
+                continue
+            figures[f"{key}_ticks_per_s"] = round(fig["ticks_per_s"], 2)
+            figures[f"{key}_startup_s"] = round(fig["startup_s"], 2)
+            figures[f"{key}_pss_mib"] = round(fig["pss_mib"], 1)
+            figures[f"{key}_processes"] = fig["processes"]
+            if fig["agent_pss_mib"] is not None:
+                figures[f"{key}_agent_pss_mib"] = round(fig["agent_pss_mib"], 1)
+        z, i = (
+            figures.get(f"zenoh_{robots}_ticks_per_s"),
+            figures.get(f"inproc_{robots}_ticks_per_s"),
+        )
+        if isinstance(z, float) and isinstance(i, float) and z > 0:
+            figures[f"inproc_over_zenoh_{robots}"] = round(i / z, 2)
+
+    print(f"lockstep runs, office, {args.max_time:g} simulated s")
+    head = (
+        f"{'transport':<10}{'N':>5}{'ticks':>7}{'ticks/s':>10}{'start-up s':>12}"
+        f"{'procs':>7}{'peak PSS MiB':>14}{'agent PSS MiB':>15}"
+    )
+    print(head)
+    for fig in rows:
+        if "error" in fig:
+            print(f"{fig['transport']:<10}{fig['robots']:>5}  FAILED: {fig['error']}")
+            continue
+        print(
+            f"{fig['transport']:<10}{fig['robots']:>5}{fig['ticks']:>7}"
+            f"{fig['ticks_per_s']:>10.1f}{fig['startup_s']:>12.2f}{fig['processes']:>7}"
+            f"{fig['pss_mib']:>14.1f}{_cell(fig['agent_pss_mib'], '.1f'):>15}"
+        )
+    for robots in args.robots:
+        ratio = figures.get(f"inproc_over_zenoh_{robots}")
+        if ratio is not None:
+            print(f"inproc / zenoh ticks per s, N={robots}: {ratio:.2f}")
+    if args.json is not None:
+        args.json.write_text(json.dumps(figures, indent=2) + "\n")
+        print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()
