@@ -496,6 +496,46 @@ def make_certs(
     )
 
 
+experiment_app = typer.Typer(help="Reproduce the paper's results.", no_args_is_help=True)
+app.add_typer(experiment_app, name="experiment")
+
+
+@experiment_app.command("paper")
+def experiment_paper(
+    runs: Annotated[int, typer.Option(min=1, max=1000, help="seeds per condition")] = 10,
+    jobs: Annotated[
+        int, typer.Option(min=0, max=64, help="runs in parallel (0: the cores)")
+    ] = 0,
+    transport: Annotated[
+        Transport, typer.Option(help="inproc (default) or zenoh processes")
+    ] = Transport.inproc,
+    max_time: MaxTimeOpt = None,
+    out: Annotated[
+        Path | None, typer.Option(help="output folder (default: runs/experiment-...)")
+    ] = None,
+) -> None:
+    """Obstacle-free c = 2..5 and the office with and without BS2, K seeds each, vs the paper."""
+    from rich.console import Console
+    from rich.progress import Progress
+
+    from relayswarm.experiment import CONDITIONS, run_experiment
+
+    out_dir = out or _default_out("experiment", runs)
+    jobs = jobs or (os.cpu_count() or 1)
+    console = Console(stderr=True)
+    with Progress(console=console, disable=not console.is_terminal) as progress:
+        task = progress.add_task("experiment", total=runs * len(CONDITIONS))
+
+        def tick(line: str) -> None:
+            progress.advance(task)
+            if not console.is_terminal:
+                console.print(line)
+
+        run_experiment(runs, jobs, transport.value, out_dir, max_time, progress=tick)
+    typer.echo((out_dir / "results.md").read_text())
+    typer.echo(f"wrote {out_dir}/results.json, results.md and figures")
+
+
 def main() -> None:
     try:
         code = app(standalone_mode=False)  # returns a typer.Exit's code instead of raising it
