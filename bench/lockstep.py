@@ -1,8 +1,9 @@
 """Lockstep runs end to end: start-up, ticks per wall second and memory (PSS) against N.
 
 For each robot count N this runs ``python -m relayswarm run --scenario office --robots N``
-as a subprocess, once over zenoh (one OS process per robot) and once with
-``--transport inproc`` (one process), samples the PSS of the launcher and all its
+as a subprocess (N > 36: the open map with a widened spawn, see `scenario_args`), once
+over zenoh (one OS process per robot) and once with ``--transport inproc`` (one process),
+samples the PSS of the launcher and all its
 descendants with psutil while it runs, then reads ``result.json``.
 
     python bench/lockstep.py                       # N = 20 50 100, 60 simulated seconds
@@ -23,6 +24,25 @@ from pathlib import Path
 import psutil
 
 MIB = 1024 * 1024
+OFFICE_SPAWN_FITS = 36  # the office map's 16 m^2 spawn holds 36 robots 0.6 m apart
+OPEN_MAP = Path(__file__).resolve().parents[1] / "relayswarm" / "maps" / "open.geojson"
+
+
+def scenario_args(robots: int, out: Path) -> tuple[str, list[str]]:
+    """The office for N that fit its spawn; above that the open map with a widened spawn.
+
+    The widened map is a temporary copy of the built-in open map whose spawn radius grows
+    with sqrt(N) (1 m spacing); nothing in the tree is changed.
+    """
+    if robots <= OFFICE_SPAWN_FITS:
+        return "office", ["--scenario", "office"]
+    geo = json.loads(OPEN_MAP.read_text())
+    for feature in geo["features"]:
+        if feature["properties"].get("kind") == "spawn":
+            feature["properties"]["radius"] = max(3.5, 0.8 * robots**0.5 + 1.5)
+    path = out / "open_wide.geojson"
+    path.write_text(json.dumps(geo))
+    return "open-wide", ["--scenario", "open", "--map", str(path)]
 
 
 def _tree(root: psutil.Process) -> list[psutil.Process]:
@@ -55,13 +75,13 @@ def _kill_tree(root: psutil.Process) -> None:
 def run_once(transport: str, robots: int, max_time: float, timeout: float) -> dict:
     """One run; returns its figures (or an ``error`` entry) and the sampled memory."""
     out = Path(tempfile.mkdtemp(prefix=f"lockstep_{transport}_{robots}_"))
+    scenario, scen_args = scenario_args(robots, out)
     cmd = [
         sys.executable,
         "-m",
         "relayswarm",
         "run",
-        "--scenario",
-        "office",
+        *scen_args,
         "--robots",
         str(robots),
         "--max-time",
@@ -101,7 +121,12 @@ def run_once(transport: str, robots: int, max_time: float, timeout: float) -> di
     elif popen.returncode != 0:
         error = f"exit status {popen.returncode} (see {out / 'launcher.log'})"
     elapsed = time.perf_counter() - t0
-    fig: dict = {"transport": transport, "robots": robots, "elapsed_s": elapsed}
+    fig: dict = {
+        "transport": transport,
+        "robots": robots,
+        "scenario": scenario,
+        "elapsed_s": elapsed,
+    }
     result_path = out / "result.json"
     if error is None and not result_path.exists():
         error = f"no result.json in {out}"
@@ -118,6 +143,7 @@ def run_once(transport: str, robots: int, max_time: float, timeout: float) -> di
         startup_s=res["startup_s"],
         ticks_per_s=res["ticks"] / res["wall_time_s"],
         processes=len({p["pid"] for p in procs}),
+        sampled_pids=len(per_pid),
         pss_mib=peak_total / MIB,
         agent_pss_mib=statistics.median(agent_medians) / MIB if agent_medians else None,
     )
@@ -152,7 +178,9 @@ def main() -> None:
             figures[f"{key}_ticks_per_s"] = round(fig["ticks_per_s"], 2)
             figures[f"{key}_startup_s"] = round(fig["startup_s"], 2)
             figures[f"{key}_pss_mib"] = round(fig["pss_mib"], 1)
+            figures[f"{key}_scenario"] = fig["scenario"]
             figures[f"{key}_processes"] = fig["processes"]
+            figures[f"{key}_sampled_pids"] = fig["sampled_pids"]
             if fig["agent_pss_mib"] is not None:
                 figures[f"{key}_agent_pss_mib"] = round(fig["agent_pss_mib"], 1)
         z, i = (
@@ -162,20 +190,24 @@ def main() -> None:
         if isinstance(z, float) and isinstance(i, float) and z > 0:
             figures[f"inproc_over_zenoh_{robots}"] = round(i / z, 2)
 
-    print(f"lockstep runs, office, {args.max_time:g} simulated s")
+    print(f"lockstep runs, {args.max_time:g} simulated s (dt = 0.2 s)")
     head = (
-        f"{'transport':<10}{'N':>5}{'ticks':>7}{'ticks/s':>10}{'start-up s':>12}"
-        f"{'procs':>7}{'peak PSS MiB':>14}{'agent PSS MiB':>15}"
+        f"{'transport':<10}{'scenario':<10}{'N':>5}{'ticks':>7}{'ticks/s':>10}{'start-up s':>12}"
+        f"{'procs':>7}{'pids':>6}{'peak PSS MiB':>14}{'agent PSS MiB':>15}"
     )
     print(head)
     for fig in rows:
         if "error" in fig:
-            print(f"{fig['transport']:<10}{fig['robots']:>5}  FAILED: {fig['error']}")
+            print(
+                f"{fig['transport']:<10}{fig['scenario']:<10}{fig['robots']:>5}"
+                f"  FAILED: {fig['error']}"
+            )
             continue
         print(
-            f"{fig['transport']:<10}{fig['robots']:>5}{fig['ticks']:>7}"
+            f"{fig['transport']:<10}{fig['scenario']:<10}{fig['robots']:>5}{fig['ticks']:>7}"
             f"{fig['ticks_per_s']:>10.1f}{fig['startup_s']:>12.2f}{fig['processes']:>7}"
-            f"{fig['pss_mib']:>14.1f}{_cell(fig['agent_pss_mib'], '.1f'):>15}"
+            f"{fig['sampled_pids']:>6}{fig['pss_mib']:>14.1f}"
+            f"{_cell(fig['agent_pss_mib'], '.1f'):>15}"
         )
     for robots in args.robots:
         ratio = figures.get(f"inproc_over_zenoh_{robots}")
