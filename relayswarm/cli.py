@@ -367,11 +367,23 @@ def agent(
             "with the same name gets its old id back if free",
         ),
     ] = None,
+    driver: Annotated[
+        str, typer.Option("--driver", help="sim (default), ros2, or any installed driver")
+    ] = "sim",
+    driver_config: Annotated[
+        Path | None,
+        typer.Option("--driver-config", help="the driver's TOML config (every driver but sim)"),
+    ] = None,
 ) -> None:
-    """One robot: the agent program with the simulator driver."""
+    """One robot: the agent program with the simulator driver, or a hardware one (--driver)."""
     from relayswarm.processes import die_with_parent
 
     die_with_parent()
+    if driver != "sim":
+        _agent_hardware(driver, driver_config)
+        return
+    if driver_config is not None:
+        raise _usage("--driver-config goes with --driver NAME (sim takes its settings as options)")
     from agent.drivers.sim import ClaimError, SimDriver
     from agent.runner import run as run_agent
     from common import keys
@@ -413,6 +425,41 @@ def agent(
         f"{stats.stale_stops} stale stops, "
         f"{stats.rejected} rejected"
     )
+
+
+def _agent_hardware(name: str, config: Path | None) -> None:
+    """`agent --driver NAME`: build the plugin from its config and run it with its lifecycle."""
+    from agent.drivers import registry
+    from agent.runner import run as run_agent
+
+    if config is None:
+        raise _usage(f"--driver {name} needs --driver-config FILE")
+    try:
+        hw = registry.from_config(name, config)
+    except registry.UnknownDriver as err:
+        raise _usage(str(err)) from None
+    except (ValueError, RuntimeError) as err:  # a bad config: the driver's error names the key
+        raise _usage(str(err)) from None
+    stop = _stop_event()
+    try:
+        stats = run_agent(registry.Lifecycle(hw), stop)
+    except RuntimeError as err:  # no sensors, another owner, ...: said by the driver
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(1) from None
+    extra = getattr(hw, "stats", None)
+    typer.echo(
+        f"agent done ({name}): {stats.steps} steps, {stats.stale_stops} stale stops, "
+        f"{stats.rejected} rejected" + (f"; {extra}" if extra is not None else "")
+    )
+
+
+@app.command()
+def drivers() -> None:
+    """The robot drivers installed (entry-point group relayswarm.drivers)."""
+    from agent.drivers import registry
+
+    for info in registry.available().values():
+        typer.echo(f"{info.name:<10} {info.target:<40} {info.distribution}")
 
 
 @app.command()
