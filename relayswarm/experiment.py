@@ -3,7 +3,8 @@
 Conditions: obstacle-free space with c = 2, 3, 4, 5 (paper Fig. 4 and the min-connections
 figures) and the office with BS1 only and with BS2 (Fig. 6). Each runs for K seeds, J at a
 time, in-process by default (the same agent code; lockstep makes it equal to zenoh) or as
-real `relayswarm run` processes with ``--transport zenoh``.
+real `relayswarm run` processes with ``--transport zenoh``. Bearings are the paper's assumption
+(``oracle``: known, plus noise); ``office BS2 pf`` repeats the office with the particle filter.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ def _open(c: int, coverage: float, min_deg: tuple[float, float]) -> Condition:
     return Condition(
         f"open c={c}",
         "open",
-        {"controller.c": c},
+        {"controller.c": c, "controller.bearing": "oracle"},
         {"coverage_m2": (coverage, None), "min_degree": min_deg},
     )
 
@@ -51,13 +52,20 @@ CONDITIONS = (
     Condition(
         "office BS1",
         "office",
-        {"controller.bs2": False},
+        {"controller.bs2": False, "controller.bearing": "oracle"},
         {"coverage_m2": (1294.0, 103.0), "coverage_fraction": (0.4313, 0.0343)},
     ),
     Condition(
         "office BS2",
         "office",
-        {"controller.bs2": True},
+        {"controller.bs2": True, "controller.bearing": "oracle"},
+        {"coverage_m2": (2932.0, 63.0), "coverage_fraction": (0.9773, 0.021)},
+    ),
+    # ablation: the same with bearings estimated by the particle filter (the `run` default)
+    Condition(
+        "office BS2 pf",
+        "office",
+        {"controller.bs2": True, "controller.bearing": "pf"},
         {"coverage_m2": (2932.0, 63.0), "coverage_fraction": (0.9773, 0.021)},
     ),
 )
@@ -97,15 +105,18 @@ def run_one(
             cond.scenario,
             "--seed",
             str(seed),
-            "--c" if "controller.c" in over else "",
-            str(over.get("controller.c", "")),
-            "--bs2" if over.get("controller.bs2", True) else "--no-bs2",
             "--out",
             str(out),
         ]
+        if "controller.c" in over:
+            args += ["--c", str(over["controller.c"])]
+        if "controller.bearing" in over:
+            args += ["--bearing", str(over["controller.bearing"])]
+        if "controller.bs2" in over:
+            args.append("--bs2" if over["controller.bs2"] else "--no-bs2")
         if max_time is not None:
             args += ["--max-time", str(max_time)]
-        subprocess.run([a for a in args if a], check=True, capture_output=True, timeout=3600)
+        subprocess.run(args, check=True, capture_output=True, timeout=3600)
         return json.loads((out / "result.json").read_text())
     from common import scenario as scen
     from relayswarm.inproc import build_episode, run_inproc

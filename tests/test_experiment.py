@@ -26,7 +26,15 @@ def test_short_experiment_writes_tables_and_figures(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr[-3000:]
     doc = json.loads((out / "results.json").read_text())
     names = list(doc["conditions"])
-    assert names == ["open c=2", "open c=3", "open c=4", "open c=5", "office BS1", "office BS2"]
+    assert names == [
+        "open c=2",
+        "open c=3",
+        "open c=4",
+        "open c=5",
+        "office BS1",
+        "office BS2",
+        "office BS2 pf",
+    ]
     for name, cond in doc["conditions"].items():
         assert [run["seed"] for run in cond["runs"]] == [1, 2], name
         assert cond["summary"]["runs"] == 2
