@@ -202,11 +202,13 @@ class Scenario(_Frozen):
 
 def _format(err: ValidationError, source: str) -> str:
     first = err.errors()[0]
-    loc = ".".join(str(p) for p in first["loc"]) or "(top level)"
+    # a key is printed as written unless it would break the one-line message (a newline in it)
+    loc = ".".join(str(p) if str(p).isprintable() else repr(p) for p in first["loc"])
+    loc = loc or "(top level)"
     msg = first["msg"]
     if first["type"] == "extra_forbidden":
         msg = "unknown key"
-    return f"{source}: {loc}: {msg}"
+    return f"{source}: {loc}: {' '.join(msg.split())}"
 
 
 def from_dict(data: dict[str, Any], source: str = "scenario") -> Scenario:
