@@ -113,9 +113,15 @@ def test_a_robot_hears_only_its_own_sensor_key(endpoint: str) -> None:
 
 
 def test_agent_code_subscribes_to_its_sensor_key_only() -> None:
-    """Every subscription anywhere in agent/ is on keys.sensors(...) of its own robot."""
+    """Every subscription of the agent's world-facing code is on keys.sensors(...) of its robot.
+
+    Hardware drivers (agent/drivers/ros2.py) subscribe to their own robot's ROS topics; the
+    simulator driver and the agent core may only ever subscribe to this robot's sensor key.
+    """
+    files = [p for p in Path("agent").rglob("*.py") if p.parent.name != "drivers"]
+    files.append(Path("agent/drivers/sim.py"))
     calls = []
-    for path in Path("agent").rglob("*.py"):
+    for path in files:
         for node in ast.walk(ast.parse(path.read_text())):
             if (
                 isinstance(node, ast.Call)
