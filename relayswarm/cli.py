@@ -414,7 +414,7 @@ def agent(
         raise _usage(str(err)) from None
     stop = _stop_event()
     try:
-        driver = SimDriver(settings, run_id, robot_id, claim_timeout)
+        driver = SimDriver(settings, run_id, robot_id, claim_timeout, stop=stop)
         driver.name = name
         stats = run_agent(driver, stop)
     except ClaimError as err:

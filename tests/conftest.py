@@ -42,13 +42,18 @@ def reaper() -> Iterator[list[subprocess.Popen[bytes]]]:
     procs: list[subprocess.Popen[bytes]] = []
     yield procs
     for p in procs:
+        kill_tree(p)
+
+
+def kill_tree(p: subprocess.Popen[bytes]) -> None:
+    """SIGKILL a process we started and all its descendants, by pid, then reap it."""
+    try:
+        family = [psutil.Process(p.pid), *psutil.Process(p.pid).children(recursive=True)]
+    except psutil.NoSuchProcess:
+        family = []
+    for q in family:
         try:
-            family = [psutil.Process(p.pid), *psutil.Process(p.pid).children(recursive=True)]
+            q.kill()
         except psutil.NoSuchProcess:
-            family = []
-        for q in family:
-            try:
-                q.kill()
-            except psutil.NoSuchProcess:
-                pass
-        p.wait(timeout=10)
+            pass
+    p.wait(timeout=10)

@@ -117,11 +117,20 @@ def test_no_orphans_when_the_launcher_is_stopped(
     time.sleep(0.5)  # let the run get under way; the assertions below wait on conditions
     launcher.send_signal(how)
     launcher.wait(timeout=30)
-    wait_for(
-        lambda: not any(k.is_running() and k.status() != psutil.STATUS_ZOMBIE for k in kids),
-        30,
-        "every child process to exit",
-    )
+    def survivors() -> list[str]:
+        out = []
+        for k in kids:
+            try:
+                if k.is_running() and k.status() != psutil.STATUS_ZOMBIE:
+                    out.append(" ".join(k.cmdline()[2:6]))
+            except psutil.NoSuchProcess:
+                pass
+        return out
+
+    try:
+        wait_for(lambda: not survivors(), 30, "every child process to exit")
+    except AssertionError as err:
+        raise AssertionError(f"{err}; still running: {survivors()}") from None
 
 
 def test_realtime_mode_paces_itself_and_robots_act(tmp_path: Path) -> None:

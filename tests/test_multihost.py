@@ -18,7 +18,6 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import psutil
 import pytest
 import zenoh
 
@@ -27,7 +26,7 @@ from common import scenario as scen
 from common.zenoh_config import ZenohSettings, free_tcp_port
 from relayswarm.inproc import build_episode
 from relayswarm.processes import PARENT_ENV
-from tests.conftest import CLI, read_result, wait_for
+from tests.conftest import CLI, kill_tree, read_result, wait_for
 from worldserver.maps import load_map
 from worldserver.server import WorldServer, _Robot
 
@@ -269,16 +268,7 @@ class Procs:
 
     def kill_all(self) -> None:
         for _, p in self.started:
-            try:
-                family = [psutil.Process(p.pid), *psutil.Process(p.pid).children(recursive=True)]
-            except psutil.NoSuchProcess:
-                family = []
-            for q in family:
-                try:
-                    q.kill()
-                except psutil.NoSuchProcess:
-                    pass
-            p.wait(timeout=10)
+            kill_tree(p)
 
 
 @pytest.fixture

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import queue
+import threading
 import time
 from typing import Any
 
@@ -32,7 +33,9 @@ class SimDriver:
         robot_id: int | None = None,
         claim_timeout_s: float = 30.0,
         latest_only: bool = False,
+        stop: threading.Event | None = None,
     ) -> None:
+        self._stop = stop  # set by SIGTERM/SIGINT: give up claiming at once, do not wait it out
         self._settings = settings
         self._run = keys.check_run_id(run_id)
         self._wanted = robot_id
@@ -91,6 +94,8 @@ class SimDriver:
         deadline = time.monotonic() + self._claim_timeout
         last_error = "no world server answered"
         while time.monotonic() < deadline:
+            if self._stop is not None and self._stop.is_set():
+                raise ClaimError("stopped before a robot id was claimed")
             for reply in self._session.get(f"{keys.world_claim(self._run)}?{params}", timeout=2.0):
                 if reply.ok is not None:
                     try:
