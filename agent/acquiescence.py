@@ -106,6 +106,10 @@ class Acquiescence:
         self._commanded = 0.0
         return self.value
 
+    def abort(self) -> None:
+        """End the running BS2 episode now (the tether, agent/tether.py); as if decayed to 0."""
+        self.value = 0.0
+
     def reached(self) -> bool:
         return self.value >= self._threshold
 

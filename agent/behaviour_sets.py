@@ -13,6 +13,8 @@ Inside a set one behaviour wins by fixed priority (section 3.2):
 BS0: collision-avoidance > random-walk (always triggered: the robot wanders);
 BS1: collision-avoidance > random-walk (a neighbour above S_rw) > aggregation (eq. 2) >
 dispersion (eq. 1) > stop (the robot rests by choice);
+with ``exploration = "tether"`` (beyond the paper, :mod:`agent.tether`), homing ranks right
+after collision-avoidance in BS0 and BS1 while the tether says so;
 BS2: collision-avoidance > wall-following.
 
 Each decision also tells acquiescence whether BS1 was positioning the robot (aggregation or
@@ -38,11 +40,13 @@ from agent.behaviours import (
     AGGREGATION,
     COLLISION_AVOIDANCE,
     DISPERSION,
+    HOMING,
     RANDOM_WALK,
     STOP,
     WALL_FOLLOWING,
     Neighbour,
     Output,
+    Vector,
 )
 from agent.behaviours.aggregation import aggregation
 from agent.behaviours.collision_avoidance import collision_avoidance
@@ -67,6 +71,7 @@ class Inputs:
     proximity_max_m: float
     bumper: bool
     neighbours: Sequence[Neighbour]
+    home: Vector | None = None  # the tether's way back (agent/tether.py), when homing
 
 
 @dataclass(frozen=True, slots=True)
@@ -131,6 +136,8 @@ class BehaviourSets:
         ca = self._avoid(inputs)
         if ca is not None:
             return Decision(COLLISION_AVOIDANCE, ca)
+        if inputs.home is not None:
+            return Decision(HOMING, inputs.home)
         return Decision(RANDOM_WALK, walk)
 
     def _bs1(self, inputs: Inputs) -> Decision:
@@ -142,8 +149,10 @@ class BehaviourSets:
         agg = aggregation(inputs.neighbours, self.s_a, cfg.m_a, cfg.c, cfg.closest_rule, sat)
         disp = dispersion(inputs.neighbours, self.s_d, cfg.m_d, cfg.c, cfg.closest_rule, sat)
         if ca is not None:
-            wanted = walk is None and (agg is not None or disp is not None)
+            wanted = walk is None and inputs.home is None and (agg is not None or disp is not None)
             return Decision(COLLISION_AVOIDANCE, ca, interrupted=wanted)
+        if inputs.home is not None:
+            return Decision(HOMING, inputs.home)
         if walk is not None:
             return Decision(RANDOM_WALK, walk)
         if agg is not None:

@@ -8,7 +8,7 @@ give the same commands, in any process, on any transport. One step:
 2. smooth RSSI and forget quiet neighbours (:mod:`agent.neighbours`);
 3. estimate bearings (:mod:`agent.bearing`, ``pf`` or ``oracle``);
 4. judge the previous command with this odometry and update acquiescence
-   (:mod:`agent.acquiescence`);
+   (:mod:`agent.acquiescence`) and, in ``tether`` mode, the tether (:mod:`agent.tether`);
 5. pick the behaviour set and let its highest-priority active behaviour command
    (:mod:`agent.behaviour_sets`);
 6. turn that output into (v, omega) (:mod:`agent.motion`).
@@ -25,6 +25,7 @@ from agent.behaviours import STOP, Neighbour
 from agent.behaviours.random_walk import wrap
 from agent.motion import to_velocity
 from agent.neighbours import NeighbourTable
+from agent.tether import Tether
 from common.messages import Command, Observation, Telemetry
 from common.scenario import ControllerConfig
 
@@ -44,6 +45,7 @@ class Controller:
         self._bearings = make_estimator(config, np.random.default_rng(bearing_seq), dt)
         self._acquiescence = Acquiescence(config, dt)
         self._sets = BehaviourSets(config, np.random.default_rng(behaviour_seq), dt)
+        self._tether = Tether(config)
         self._s_a = config.thresholds_dbm()[0]
         self._heading = 0.0
         self._set = BS1
@@ -79,12 +81,23 @@ class Controller:
 
         acq = self._acquiescence
         strong = sum(1 for s in smoothed.values() if s >= self._s_a)
+        tether = self._tether
+        if tether.observe(obs.odometry, smoothed, in_bs2=self._set == BS2):
+            acq.abort()
         acq.update(dx, strong, bs2_running=self._set == BS2)
-        chosen = choose_set(
-            self._set, bool(smoothed), acq.reached(), acq.exhausted(), self.config.bs2
-        )
+        reached = acq.reached() and tether.homing is None
+        chosen = choose_set(self._set, bool(smoothed), reached, acq.exhausted(), self.config.bs2)
+        if chosen == BS2 and self._set != BS2:
+            tether.start_episode(smoothed)
         inputs = Inputs(
-            obs.t, self._heading, dtheta, obs.proximity, obs.proximity_max_m, obs.bumper, neighbours
+            obs.t,
+            self._heading,
+            dtheta,
+            obs.proximity,
+            obs.proximity_max_m,
+            obs.bumper,
+            neighbours,
+            tether.direction(),
         )
         if chosen != self._set:
             self._sets.enter(chosen, inputs)

@@ -126,6 +126,14 @@ class ControllerConfig(_Frozen):
     wall_follow_detect_factor: float = Field(
         1.5, ge=1, le=10, description="wall-following sees the wall at this many avoid_distance_m"
     )
+    exploration: Literal["paper", "tether"] = Field(
+        "paper",
+        description="BS2 as in the paper, or tethered: keep every link held at its start "
+        "(agent/tether.py)",
+    )
+    tether_margin_db: float = Field(
+        2.0, ge=0, le=30, description="a tethered link is lost below S_a minus this"
+    )
 
     @model_validator(mode="after")
     def _thresholds_ordered(self) -> ControllerConfig:

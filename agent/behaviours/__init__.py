@@ -17,6 +17,7 @@ RANDOM_WALK = "random-walk"
 DISPERSION = "dispersion"
 AGGREGATION = "aggregation"
 WALL_FOLLOWING = "wall-following"
+HOMING = "homing"  # beyond the paper: agent/behaviours/homing.py
 STOP = "stop"  # BS1 with no behaviour active: the robot rests by choice
 
 

@@ -1,0 +1,69 @@
+"""Homing (beyond the paper): go back the way you came, along your own odometry.
+
+Reads: ``Observation.odometry`` only (dx, dy in the previous robot frame, dtheta). Parameters:
+none from the scenario (breadcrumb spacing and trail length are constants below).
+Equation: none. The robot dead-reckons its pose, pose_k = pose_{k-1} + R(theta_{k-1}) (dx, dy),
+theta_k = theta_{k-1} + dtheta, and drops a breadcrumb every :data:`SPACING_M` metres. When
+homing, it steers at the newest breadcrumb and pops it once within :data:`REACHED_M`. A path
+it has just driven is one it can drive again (no map needed, no wall crossed), and over the
+tens of metres of one exploration episode the odometry drift is a few per cent, far less than a
+radio link's length. :mod:`agent.tether` decides when to home.
+"""
+
+from __future__ import annotations
+
+import math
+
+from agent.behaviours import Vector
+
+SPACING_M = 0.5  # one breadcrumb per half metre: finer than a doorway
+REACHED_M = 0.4  # a breadcrumb closer than this is reached
+MAX_CRUMBS = 1000  # 500 m of path; older crumbs are dropped (the robot goes back that far)
+
+
+class Trail:
+    """The dead-reckoned pose and the breadcrumbs since :meth:`clear`."""
+
+    def __init__(self) -> None:
+        self.x = 0.0
+        self.y = 0.0
+        self.theta = 0.0
+        self._crumbs: list[tuple[float, float]] = []
+
+    def __len__(self) -> int:
+        return len(self._crumbs)
+
+    def move(self, dx: float, dy: float, dtheta: float) -> None:
+        """Integrate one odometry increment; drop a breadcrumb every SPACING_M."""
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        self.x += c * dx - s * dy
+        self.y += s * dx + c * dy
+        self.theta += dtheta
+        last = self._crumbs[-1] if self._crumbs else None
+        if last is None or math.hypot(self.x - last[0], self.y - last[1]) >= SPACING_M:
+            self._crumbs.append((self.x, self.y))
+            if len(self._crumbs) > MAX_CRUMBS:
+                del self._crumbs[0]
+
+    def clear(self) -> None:
+        """Start a new trail here (the current pose is the first breadcrumb)."""
+        self._crumbs = [(self.x, self.y)]
+
+    def home(self) -> Vector | None:
+        """A unit vector (robot frame) back along the trail; None when it is walked back."""
+        while self._crumbs:
+            tx, ty = self._crumbs[-1]
+            ex, ey = tx - self.x, ty - self.y
+            if math.hypot(ex, ey) >= REACHED_M or len(self._crumbs) == 1:
+                break
+            self._crumbs.pop()
+        if not self._crumbs:
+            return None
+        tx, ty = self._crumbs[-1]
+        ex, ey = tx - self.x, ty - self.y
+        distance = math.hypot(ex, ey)
+        if distance < REACHED_M:  # the first breadcrumb: the trail is walked back
+            self._crumbs.clear()
+            return None
+        bearing = math.atan2(ey, ex) - self.theta
+        return Vector(math.cos(bearing), math.sin(bearing))
