@@ -8,8 +8,6 @@ two pairs of agents on them with only the endpoints a compose run uses (`tcp/rou
 
 from __future__ import annotations
 
-import os
-import shutil
 import subprocess
 import sys
 import threading
@@ -25,8 +23,8 @@ from agent.drivers.sim import ClaimError, SimDriver
 from common import scenario as scen
 from common.zenoh_config import ZenohSettings, free_tcp_port
 from relayswarm.inproc import build_episode
-from relayswarm.processes import PARENT_ENV
-from tests.conftest import CLI, kill_tree, read_result, wait_for
+from tests.conftest import read_result, wait_for
+from tests.netns import Hosts, Procs, make_hosts
 from worldserver.maps import load_map
 from worldserver.server import WorldServer, _Robot
 
@@ -154,121 +152,13 @@ def test_assign_rules_without_zenoh() -> None:
 
 # ------------------------------------------------------------------ network namespaces
 
-SUBNET = "10.231.7"  # private, and only on the bridge inside this test's own namespaces
 HOSTS = ("router", "world", "agents-a", "agents-b")
-
-
-@dataclass
-class Hosts:
-    """Network-namespace hosts on one bridge: role -> namespace name and address."""
-
-    ns: dict[str, str]
-    addr: dict[str, str]
-    router_endpoint: str
-
-
-def _ip(*args: str) -> None:
-    r = subprocess.run(["ip", *args], capture_output=True, text=True, timeout=20)
-    if r.returncode != 0:
-        raise RuntimeError(f"ip {' '.join(args)}: {r.stderr.strip()}")
 
 
 @pytest.fixture
 def hosts(request: pytest.FixtureRequest) -> Hosts:
-    """Namespaces `rs<pid>-sw` (the bridge) and one per role, each with eth0 on the bridge.
-
-    Everything lives inside namespaces this fixture creates (nothing in the root namespace),
-    so deleting them removes every veth and the bridge too; the finalizer does that even when
-    the test fails. Each host's /etc/hosts (ip netns exec's /etc/netns/NS/hosts) names the
-    router `router`, as docker's DNS does in compose.
-    """
-    if os.geteuid() != 0:
-        pytest.skip("creating network namespaces needs root (ip netns add)")
-    if shutil.which("ip") is None:
-        pytest.skip("the `ip` command (Debian package iproute2) is not installed")
-    prefix = f"rs{os.getpid()}-"
-    created: list[str] = []
-    etc_dirs: list[Path] = []
-    made_etc_netns = not Path("/etc/netns").exists()
-
-    def cleanup() -> None:
-        for ns in reversed(created):
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=20)
-        for d in etc_dirs:
-            shutil.rmtree(d, ignore_errors=True)
-        if made_etc_netns:
-            try:
-                Path("/etc/netns").rmdir()
-            except OSError:
-                pass
-
-    request.addfinalizer(cleanup)
-    switch = f"{prefix}sw"
-    try:
-        _ip("netns", "add", switch)
-    except RuntimeError as err:
-        pytest.skip(f"cannot create network namespaces here: {err}")
-    created.append(switch)
-    _ip("-n", switch, "link", "add", "br0", "type", "bridge")
-    _ip("-n", switch, "link", "set", "br0", "up")
-    ns: dict[str, str] = {}
-    addr: dict[str, str] = {}
-    for k, role in enumerate(HOSTS, start=1):
-        name = f"{prefix}{role}"
-        _ip("netns", "add", name)
-        created.append(name)
-        _ip("-n", name, "link", "set", "lo", "up")
-        _ip("-n", name, "link", "add", "eth0", "type", "veth", "peer", "name", f"p{k}")
-        _ip("-n", name, "link", "set", f"p{k}", "netns", switch)
-        _ip("-n", switch, "link", "set", f"p{k}", "master", "br0", "up")
-        _ip("-n", name, "addr", "add", f"{SUBNET}.{k}/24", "dev", "eth0")
-        _ip("-n", name, "link", "set", "eth0", "up")
-        ns[role], addr[role] = name, f"{SUBNET}.{k}"
-    endpoint = f"tcp/{addr['router']}:7447"
-    try:
-        for name in ns.values():
-            d = Path("/etc/netns") / name
-            d.mkdir(parents=True)
-            etc_dirs.append(d)
-            (d / "hosts").write_text(f"127.0.0.1 localhost\n{addr['router']} router\n")
-        endpoint = "tcp/router:7447"  # the compose endpoint, resolved on every host
-    except OSError:
-        pass  # /etc not writable: the router's address does the same job
-    return Hosts(ns, addr, endpoint)
-
-
-@dataclass
-class Procs:
-    """Processes started in namespaces; killed (the whole tree, by pid) after the test."""
-
-    logs: Path
-    started: list[tuple[str, subprocess.Popen[bytes]]] = field(default_factory=list)
-
-    def start(self, ns: str | None, label: str, *args: str) -> subprocess.Popen[bytes]:
-        """`relayswarm ARGS` on host ns (None: this process's own namespace)."""
-        log = (self.logs / f"{label}.log").open("wb")
-        env = os.environ | {PARENT_ENV: str(os.getpid())}  # they die with this test process
-        proc = subprocess.Popen(
-            [*(["ip", "netns", "exec", ns] if ns else []), *CLI, *args],
-            stdin=subprocess.DEVNULL,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            env=env,
-        )
-        log.close()
-        self.started.append((label, proc))
-        return proc
-
-    def log(self, label: str) -> str:
-        path = self.logs / f"{label}.log"
-        return path.read_text(errors="replace") if path.exists() else ""
-
-    def all_logs(self) -> str:
-        return "\n".join(f"--- {lb}\n{self.log(lb)[-1500:]}" for lb, _ in self.started)
-
-    def kill_all(self) -> None:
-        for _, p in self.started:
-            kill_tree(p)
+    """Four namespace hosts on one bridge (tests/netns.py), removed after the test."""
+    return make_hosts(request, HOSTS)
 
 
 @pytest.fixture
@@ -293,7 +183,7 @@ def test_world_router_and_agents_on_four_hosts_match_a_single_host_run(
     ref = procs.start(
         None, "reference", "run", "--transport", "inproc", *RUN, "--out", str(ref_out)
     )
-    ep = hosts.router_endpoint
+    ep = hosts.endpoint("router")
     listen = f"tcp/{hosts.addr['router']}:7447"
     router = procs.start(hosts.ns["router"], "router", "router", "--listen", listen)
     wait_for(
