@@ -74,6 +74,7 @@ class Acquiescence:
         self.value = 0.0
         self._attempt = Attempt.NONE
         self._commanded = 0.0
+        self._aborted = False
 
     @property
     def threshold(self) -> float:
@@ -100,15 +101,22 @@ class Acquiescence:
             self.value = self._threshold
         elif self.value <= _EPS:
             self.value = 0.0
-            if bs2_running:  # this BS2 episode is over
+            if bs2_running and not self._aborted:  # this BS2 episode is over
                 self._threshold = min(self._threshold * self._growth, self._max_threshold)
+        self._aborted = False
         self._attempt = Attempt.NONE
         self._commanded = 0.0
         return self.value
 
     def abort(self) -> None:
-        """End the running BS2 episode now (the tether, agent/tether.py); as if decayed to 0."""
+        """End the running BS2 episode now (the tether, agent/tether.py).
+
+        Patience does not grow: the episode was cut short, not spent, and the robot should
+        try again (elsewhere, the wall-follower picks its side at random) as soon as the paper
+        would.
+        """
         self.value = 0.0
+        self._aborted = True
 
     def reached(self) -> bool:
         return self.value >= self._threshold

@@ -11,6 +11,7 @@ import math
 
 import pytest
 
+from agent.acquiescence import Acquiescence, Attempt
 from agent.behaviours.homing import REACHED_M, Trail
 from agent.motion import to_velocity
 from agent.tether import Homing, Tether
@@ -121,3 +122,22 @@ def test_paper_mode_has_no_tether() -> None:
     for _ in range(50):
         assert not tether.observe((0.1, 0.0, 0.0), {}, in_bs2=True)
     assert tether.homing is None and tether.direction() is None
+
+
+def test_an_episode_the_tether_cuts_short_does_not_grow_patience() -> None:
+    cfg = ControllerConfig(acquiescence_growth=1.5, acquiescence_threshold=1.0)
+    acq = Acquiescence(cfg, DT)
+    for _ in range(10):
+        acq.record(Attempt.INTERRUPTED, 0.0)
+        acq.update(0.0, strong_neighbours=5, bs2_running=False)
+    assert acq.reached()
+    acq.update(0.0, strong_neighbours=5, bs2_running=True)
+    acq.abort()
+    acq.update(0.0, strong_neighbours=5, bs2_running=True)
+    assert acq.exhausted() and acq.threshold == pytest.approx(1.0)  # cut short: unchanged
+    for _ in range(10):
+        acq.record(Attempt.INTERRUPTED, 0.0)
+        acq.update(0.0, strong_neighbours=5, bs2_running=False)
+    while not acq.exhausted():
+        acq.update(0.0, strong_neighbours=5, bs2_running=True)
+    assert acq.threshold == pytest.approx(1.5)  # spent: patience grows
