@@ -3,8 +3,13 @@
 - A repeated observation (same tick, the world resending after a lost command) gets the same
   command again without stepping the controller: lockstep stays deterministic.
 - No observation for longer than ``stale_after_s`` (wall clock): command a stop, as a robot
-  base does when its brain goes quiet; carry on when readings return.
-- SIGINT/SIGTERM end the loop cleanly; the driver is closed on every way out.
+  base does when its brain goes quiet; carry on when readings return. A watchdog thread does
+  this, so a driver may block in ``read()`` as long as it likes (the sim driver blocks in
+  zenoh's ``recv()``, which has no timeout: one thread hand-off less per tick).
+- The world's clock going back to tick 0 is a new run: the controller starts over. Going back
+  to a later tick is a world resumed from its checkpoint: the controller carries on.
+- SIGINT/SIGTERM end the loop promptly (the watchdog interrupts a blocked read); the driver
+  is closed on every way out.
 """
 
 from __future__ import annotations
@@ -12,11 +17,13 @@ from __future__ import annotations
 import signal
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Protocol, runtime_checkable
 
 from agent.controller import Controller
 from agent.driver import Driver
-from common.messages import Command
+from common.messages import Command, Observation
 
 TELEMETRY_EVERY_TICKS = 10
 
@@ -27,6 +34,16 @@ class RunnerStats:
     repeats: int = 0
     stale_stops: int = 0
     rejected: int = 0
+    clock_resets: int = 0  # the world's clock went back to tick 0: a new run
+
+
+@runtime_checkable
+class Interruptible(Protocol):
+    """A driver whose ``read(None)`` blocks until a reading arrives or ``interrupt()``."""
+
+    def read(self, timeout: float | None) -> Observation | None: ...
+
+    def interrupt(self) -> None: ...
 
 
 def install_signal_handlers(stop: threading.Event) -> None:
@@ -37,36 +54,99 @@ def install_signal_handlers(stop: threading.Event) -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
+class StaleGuard:
+    """The watchdog: a zero-velocity command once readings are ``stale_after_s`` old, and the
+    driver's ``interrupt()`` once a stop is requested (a blocked read would not see it)."""
+
+    def __init__(
+        self,
+        driver: Driver,
+        robot_id: int,
+        stale_after_s: float,
+        stop: threading.Event,
+        stats: RunnerStats,
+    ) -> None:
+        self._driver = driver
+        self._robot = robot_id
+        self._stale = stale_after_s
+        self._every = min(0.1, stale_after_s / 5)
+        self._stop = stop
+        self._stats = stats
+        self._lock = threading.Lock()  # a stop and a fresh command never cross on the wire
+        self._last_seen = time.monotonic()
+        self._last_tick = 0
+        self._stopped = False
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._watch, name="stale-guard", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def saw(self, tick: int) -> None:
+        """A reading arrived (readings are back, if they had stopped)."""
+        with self._lock:
+            self._last_seen, self._last_tick, self._stopped = time.monotonic(), tick, False
+
+    def _watch(self) -> None:
+        while not self._done.wait(self._every):
+            if self._stop.is_set():
+                if isinstance(self._driver, Interruptible):
+                    self._driver.interrupt()
+                return
+            with self._lock:
+                if self._stopped or time.monotonic() - self._last_seen <= self._stale:
+                    continue
+                self._stopped = True
+                try:
+                    self._driver.write(Command(self._robot, self._last_tick, 0.0, 0.0))
+                except Exception:  # the driver is closing under us: nothing left to stop
+                    return
+                self._stats.stale_stops += 1
+
+    def close(self) -> None:
+        self._done.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+
+
+def _reader(driver: Driver, poll_s: float) -> Callable[[], Observation | None]:
+    """Blocking reads for a driver that can be interrupted (the guard ends them), else polled."""
+    if isinstance(driver, Interruptible):
+        blocking = driver
+        return lambda: blocking.read(None)
+    return lambda: driver.read(poll_s)
+
+
 def run(driver: Driver, stop: threading.Event, poll_s: float = 0.1) -> RunnerStats:
     stats = RunnerStats()
+    guard: StaleGuard | None = None
     try:
         assignment = driver.open()
         controller = Controller(
             assignment.controller, assignment.robot_id, assignment.seed, assignment.dt
         )
-        stale_after = assignment.controller.stale_after_s
+        guard = StaleGuard(
+            driver, assignment.robot_id, assignment.controller.stale_after_s, stop, stats
+        )
+        guard.start()
+        read = _reader(driver, poll_s)
         last_tick = -1
         last_cmd: Command | None = None
         last_set = ""
-        last_seen = time.monotonic()
-        stopped = False
         while not stop.is_set():
-            obs = driver.read(poll_s)
+            obs = read()
             if obs is None:
-                if not stopped and time.monotonic() - last_seen > stale_after:
-                    driver.write(Command(assignment.robot_id, max(last_tick, 0), 0.0, 0.0))
-                    stats.stale_stops += 1
-                    stopped = True
                 continue
-            last_seen, stopped = time.monotonic(), False
+            guard.saw(obs.tick)
             if obs.tick == last_tick and last_cmd is not None:
                 driver.write(last_cmd)
                 stats.repeats += 1
                 continue
-            if obs.tick < last_tick:  # the world restarted: start over from its clock
+            if obs.tick == 0 and last_tick > 0:  # a new run: start over from its clock
                 controller = Controller(
                     assignment.controller, assignment.robot_id, assignment.seed, assignment.dt
                 )
+                stats.clock_resets += 1
             cmd = controller.step(obs)
             # Telemetry goes first: the world then has tick k's behaviour set when cmd k arrives.
             if controller.behaviour_set != last_set or obs.tick % TELEMETRY_EVERY_TICKS == 0:
@@ -76,6 +156,8 @@ def run(driver: Driver, stop: threading.Event, poll_s: float = 0.1) -> RunnerSta
             last_tick, last_cmd = obs.tick, cmd
             stats.steps += 1
     finally:
+        if guard is not None:
+            guard.close()
         stats.rejected = driver.rejected
         driver.close()
     return stats

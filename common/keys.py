@@ -45,8 +45,33 @@ def world_state(run: str) -> str:
 
 
 def world_claim(run: str) -> str:
-    """Queryable where an agent claims a robot id and receives its controller configuration."""
+    """Queryable where an agent without an id claims any free one (insecure runs only)."""
     return f"{PREFIX}/{run}/world/claim"
+
+
+def world_claim_robot(run: str, robot_id: int) -> str:
+    """Queryable where an agent claims robot K itself.
+
+    One key per robot because zenoh's access control sees keys, never query parameters: only
+    robot K's certificate may query this key, so no robot can claim (and lock out) another's id.
+    """
+    return f"{PREFIX}/{run}/world/claim/{robot_id}"
+
+
+def world_claims(run: str) -> str:
+    """Every robot's claim key: the world serves them all with one queryable."""
+    return f"{PREFIX}/{run}/world/claim/*"
+
+
+def claim_robot_id_of(key: str) -> int | None:
+    """K in `relayswarm/<run>/world/claim/K`, or None if the key is not of that form."""
+    parts = key.split("/")
+    if len(parts) != 5 or parts[0] != PREFIX or parts[2:4] != ["world", "claim"]:
+        return None
+    if not parts[4].isascii() or not parts[4].isdigit():
+        return None
+    value = int(parts[4])
+    return value if value >= 1 else None
 
 
 def all_cmds(run: str) -> str:

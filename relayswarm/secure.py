@@ -8,7 +8,9 @@ and matches each session by the certificate's common name:
 
 - `robot-K` may put only `robot/K/cmd` and `robot/K/telemetry`, subscribe only to
   `robot/K/sensors` (and receives nothing else: egress puts are filtered too), declare only its
-  own liveliness token `robot/K/alive`, and query the world's claim key;
+  own liveliness token `robot/K/alive`, query only its own claim key `world/claim/K` (not the
+  any-id `world/claim`: zenoh's ACL cannot see a query's `?id=` parameter), and watch the
+  world's liveliness token;
 - `world` alone may put sensor readings and the world state, serve claims, subscribe to every
   robot's commands and telemetry and watch the robots' liveliness tokens;
 - `operator` may only watch: the world state, telemetry and liveliness;
@@ -70,12 +72,20 @@ def robot_grants(run: str, k: int) -> list[Grant]:
         Grant(INGRESS, ("declare_subscriber",), (keys.sensors(run, k),)),
         Grant(EGRESS, ("put",), (keys.sensors(run, k),)),
         Grant(INGRESS, ("liveliness_token",), (keys.alive(run, k),)),
-        Grant(INGRESS, ("query",), (keys.world_claim(run),)),
-        Grant(EGRESS, ("reply",), (keys.world_claim(run),)),
+        # its own claim key only: the any-id key would let it ask for (and hold) another's id
+        Grant(INGRESS, ("query",), (keys.world_claim_robot(run, k),)),
+        Grant(EGRESS, ("reply",), (keys.world_claim_robot(run, k),)),
+        # the world's presence, to claim its id again when a restarted world comes back
+        Grant(
+            INGRESS,
+            ("declare_liveliness_subscriber", "liveliness_query"),
+            (keys.world_alive(run),),
+        ),
+        Grant(EGRESS, ("liveliness_token",), (keys.world_alive(run),)),
         # Declarations of the world's and operator's subscribers/queryable (no data): a client
         # only sends a put or a query once it knows someone matches it.
         Grant(EGRESS, ("declare_subscriber",), (f"{p}/robot/*/cmd", f"{p}/robot/*/telemetry")),
-        Grant(EGRESS, ("declare_queryable",), (keys.world_claim(run),)),
+        Grant(EGRESS, ("declare_queryable",), (keys.world_claims(run),)),
     ]
 
 
@@ -92,8 +102,12 @@ def world_grants(run: str) -> list[Grant]:
         ),
         Grant(EGRESS, ("liveliness_token",), (keys.all_alive(run),)),
         Grant(INGRESS, ("liveliness_token",), (keys.world_alive(run),)),
-        Grant(INGRESS, ("declare_queryable", "reply"), (keys.world_claim(run),)),
-        Grant(EGRESS, ("query",), (keys.world_claim(run),)),
+        Grant(
+            INGRESS,
+            ("declare_queryable", "reply"),
+            (keys.world_claim(run), keys.world_claims(run)),
+        ),
+        Grant(EGRESS, ("query",), (keys.world_claim(run), keys.world_claims(run))),
         Grant(EGRESS, ("declare_subscriber",), (f"{p}/robot/*/sensors", keys.world_state(run))),
     ]
 

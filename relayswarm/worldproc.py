@@ -1,20 +1,88 @@
-"""`relayswarm world`: the world server process, from tick 0 to result.json."""
+"""`relayswarm world`: the world server process, from tick 0 (or a checkpoint) to result.json.
+
+Every few simulated seconds the world writes its whole state to ``OUT/checkpoint.json``
+(atomically: a kill mid-write leaves the previous one). ``relayswarm world --resume OUT``
+continues that run from there: same scenario, map, run id and pending ``--fail``s, the
+robots where they were, the metrics so far. The agents, still running, see the world's
+liveliness token come back and claim their ids again. A run that finishes removes its
+checkpoint (result.json has everything); one stopped early keeps it, written at the stop.
+"""
 
 from __future__ import annotations
 
+import json
 import os
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from common import keys
-from common.scenario import Scenario
+from common.scenario import Scenario, ScenarioError, from_dict
 from common.zenoh_config import ZenohSettings
 from relayswarm.inproc import build_episode
 from relayswarm.report import finish
 from worldserver.episode import FailSpec
-from worldserver.maps import MapModel
+from worldserver.maps import BUILTIN_MAPS, MapError, MapModel, load_map
 from worldserver.server import StartupError, WorldServer
+
+CHECKPOINT = "checkpoint.json"
+CHECKPOINT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """A run to resume: what ran (scenario, map, run id) and where it was (the state)."""
+
+    path: Path
+    scenario: Scenario
+    world_map: MapModel
+    run_id: str
+    state: dict[str, Any]
+    tick: int
+    alive: int  # robots alive at the checkpoint: the agents a resumed world waits for
+
+
+def write_checkpoint(path: Path, sc: Scenario, run_id: str, server: WorldServer) -> None:
+    """The server's snapshot plus what is needed to rebuild its world, written atomically."""
+    scenario = sc.model_dump(mode="json")
+    if sc.map not in BUILTIN_MAPS:  # a map file: found again from any working directory
+        scenario["map"] = str(Path(sc.map).resolve())
+    data = {
+        "version": CHECKPOINT_VERSION,
+        "run_id": run_id,
+        "written_at": time.time(),
+        "scenario": scenario,
+        "state": server.snapshot(),
+    }
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data))
+    tmp.replace(path)
+
+
+def load_checkpoint(directory: Path) -> Checkpoint:
+    """DIR/checkpoint.json, checked; ValueError with one line saying what is wrong."""
+    path = directory / CHECKPOINT
+    if not path.is_file():
+        raise ValueError(f"--resume: {path} does not exist (a finished run removes it)")
+    try:
+        data = json.loads(path.read_text())
+        if data.get("version") != CHECKPOINT_VERSION:
+            raise ValueError(f"version {data.get('version')!r}, this build reads 1")
+        sc = from_dict(data["scenario"], str(path))
+        world_map = load_map(sc.map)
+        run_id = keys.check_run_id(data["run_id"])
+        state = data["state"]
+        world = state["episode"]["world"]
+        tick, alive = int(world["tick"]), sum(bool(a) for a in world["alive"][1:])
+    except KeyError as err:
+        raise ValueError(f"--resume: {path} is not a usable checkpoint: no {err}") from None
+    except (OSError, json.JSONDecodeError, TypeError, ScenarioError, MapError) as err:
+        raise ValueError(f"--resume: {path} is not a usable checkpoint: {err}") from None
+    except ValueError as err:
+        raise ValueError(f"--resume: {path} is not a usable checkpoint: {err}") from None
+    return Checkpoint(path, sc, world_map, run_id, state, tick, alive)
 
 
 def serve(
@@ -23,19 +91,43 @@ def serve(
     failures: list[FailSpec],
     run_id: str,
     settings: ZenohSettings,
-    expect: int,
+    expect: int | None,
     wait_timeout_s: float,
     out_dir: Path,
     stop: threading.Event,
+    checkpoint_every_s: float = 5.0,
+    resume: Checkpoint | None = None,
 ) -> int:
+    """Run the world (from `resume` if given) and write result.json; the exit status."""
     from relayswarm.launcher import LAUNCHED_AT_ENV
 
     launched_at = float(os.environ.get(LAUNCHED_AT_ENV, time.time()))
+    started = time.monotonic()
+
+    def say(message: str) -> None:
+        print(f"[{time.monotonic() - started:7.2f} s] {message}", flush=True)
+
     episode = build_episode(sc, world_map, failures)
-    server = WorldServer(episode, run_id, settings, stop_requested=stop.is_set)
+    server = WorldServer(
+        episode,
+        run_id,
+        settings,
+        stop_requested=stop.is_set,
+        checkpoint_every_s=checkpoint_every_s,
+        log=say,
+    )
+    if resume is not None:
+        server.restore(resume.state)
+        expect = expect or resume.alive
+    expect = expect or sc.robots
+    out_dir.mkdir(parents=True, exist_ok=True)
+    checkpoint = out_dir / CHECKPOINT
+    server.checkpoint = lambda: write_checkpoint(checkpoint, sc, run_id, server)
     server.open()
     token = server._session.liveliness().declare_token(keys.world_alive(run_id))
     try:
+        if resume is not None:
+            say(f"resuming {resume.path} at t={episode.world.t:.1f} s (tick {resume.tick})")
         print(
             f"world {run_id!r} "
             + (f"listening on {', '.join(settings.listen)}" if settings.listen else "")
@@ -51,6 +143,7 @@ def serve(
             return 1
         except KeyboardInterrupt:
             return 130
+        say(f"{expect} robots present: running from t={episode.world.t:.1f} s")
         startup = time.time() - launched_at
         t0 = time.monotonic()
         server.run()
@@ -70,6 +163,8 @@ def serve(
                 "interrupted": stop.is_set(),
             },
         )
+        if episode.finished():
+            checkpoint.unlink(missing_ok=True)
         print(
             f"finished at t={result['sim_time_s']} s, coverage {result['coverage_m2']} m²",
             flush=True,

@@ -1,18 +1,23 @@
-"""Faults: robots that die, robots that freeze, a world that goes quiet.
+"""Faults: robots that die, robots that freeze, a world that goes quiet or dies.
 
 - The most central robot after deployment is SIGKILLed with `--fail K@T0`; the world notices
   through zenoh liveliness, marks it dead and the run goes on (figures printed for
   docs/reliability.md).
 - A robot whose process dies on its own (SIGKILLed by the test, no `--fail`) is handled the
-  same way.
+  same way; an agent started again for it (same id, or same name) takes it back and it moves
+  on from where it stopped; a `--fail` robot stays dead.
 - A frozen agent (SIGSTOP) never deadlocks lockstep: bounded wait, zero velocity, counted late;
   after SIGCONT it carries on.
 - An agent whose observations stop commands a stop within about `stale_after_s` and carries on
   when they return (real zenoh sessions against a small fake world).
+- A world SIGKILLed mid-run (realtime) is started again from its checkpoint; the same agent
+  processes notice, stop, claim their ids again and drive on.
 """
 
 from __future__ import annotations
 
+import json
+import math
 import signal
 import subprocess
 import threading
@@ -27,16 +32,27 @@ import psutil
 import pytest
 import zenoh
 
-from agent.drivers.sim import SimDriver
+from agent.controller import Controller
+from agent.drivers.sim import RECONNECT, SimDriver
 from agent.runner import RunnerStats
 from agent.runner import run as run_agent
 from common import keys
 from common import scenario as scen
-from common.messages import Claim, Command, Observation, WireError, WorldState, decode, encode
+from common.messages import (
+    Claim,
+    Command,
+    Observation,
+    RobotState,
+    WireError,
+    WorldState,
+    decode,
+    encode,
+)
 from common.zenoh_config import ZenohSettings, free_tcp_port
 from relayswarm.inproc import build_episode, run_inproc
-from tests.conftest import CLI, read_result, relayswarm, wait_for
+from tests.conftest import CLI, kill_tree, read_result, relayswarm, wait_for
 from worldserver import metrics
+from worldserver.episode import Episode, FailSpec
 from worldserver.maps import load_map
 from worldserver.world import World
 
@@ -106,7 +122,11 @@ class StateWatch:
     """A zenoh client of the run's world: the latest world state, for sim time mid-run."""
 
     def __init__(self, endpoint: str, run_id: str) -> None:
-        self.session = zenoh.open(ZenohSettings(mode="client", connect=(endpoint,)).to_config())
+        # re-dial as the agents do, so that it follows a restarted world too
+        settings = ZenohSettings(
+            mode="client", connect=(endpoint,), extra={"connect/retry": RECONNECT}
+        )
+        self.session = zenoh.open(settings.to_config())
         self.latest: WorldState | None = None
         self._sub = self.session.declare_subscriber(keys.world_state(run_id), self._on)
 
@@ -118,6 +138,10 @@ class StateWatch:
 
     def t(self) -> float:
         return -1.0 if self.latest is None else self.latest.t
+
+    def robot(self, rid: int) -> RobotState | None:
+        state = self.latest
+        return None if state is None else next((r for r in state.robots if r.id == rid), None)
 
     def close(self) -> None:
         self._sub.undeclare()
@@ -164,7 +188,10 @@ def test_the_most_central_robot_is_killed_and_the_run_goes_on(tmp_path: Path) ->
     assert len(result["failures"]) == 1
     f = result["failures"][0]
     assert f["robot_id"] == k and f["t"] == pytest.approx(T0)
-    assert 0 <= f["detected_after_s"] <= 15
+    assert f["cause"] == "fail" and f["rejoined_at_s"] is None
+    # it answered tick T0 - dt; the world saw its token go before stepping on from T0
+    assert f["last_answered_s"] == pytest.approx(T0 - result["dt_s"])
+    assert f["detected_after_s"] == pytest.approx(result["dt_s"])
     assert result["sim_time_s"] == pytest.approx(T_END)  # the run went on to the end
     assert result["ticks"] == round(T_END / result["dt_s"])
     final = {row["id"]: row for row in result["robots_final"]}
@@ -218,23 +245,124 @@ def test_a_robot_that_dies_on_its_own_is_recorded_as_a_failure(
     assert [f["robot_id"] for f in result["failures"]] == [k]
     f = result["failures"][0]
     assert t_kill <= f["t"] <= t_kill + 15  # noticed within 15 simulated seconds
-    assert 0 <= f["detected_after_s"] <= 15
+    assert f["cause"] == "crash" and f["detected_at_s"] == f["t"]
+    # the world notices within the tick it is collecting: at most one tick after its last answer
+    assert 0 <= f["detected_after_s"] <= result["dt_s"] + 1e-9
     final = {row["id"]: row for row in result["robots_final"]}
     assert final[k]["alive"] is False
     assert sum(row["alive"] for row in result["robots_final"]) == 4
     assert result["sim_time_s"] == pytest.approx(120.0)
-    print(f"\nCRASH robot {k} SIGKILLed at t>={t_kill:.1f} s, recorded dead at t={f['t']} s")
+    print(
+        f"\nCRASH robot {k} SIGKILLed at t>={t_kill:.1f} s, recorded dead at t={f['t']} s, "
+        f"last answered t={f['last_answered_s']} s: detected_after_s={f['detected_after_s']}"
+    )
+
+
+def start_agent(
+    tmp_path: Path, reaper: list, name: str, endpoint: str, run_id: str, *args: str
+) -> subprocess.Popen[bytes]:
+    """`relayswarm agent` as our own OS process (not the launcher's), its output in a log."""
+    log = (tmp_path / f"{name}.log").open("wb")
+    p = subprocess.Popen(
+        [*CLI, "agent", "--run-id", run_id, "--connect", endpoint, *args],
+        stdin=subprocess.DEVNULL,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    reaper.append(p)
+    return p
+
+
+def _crash_and_wait_dead(launcher_pid: int, watch: StateWatch, rid: int) -> RobotState:
+    agent = find_agent(launcher_pid, rid)
+    assert agent is not None
+    agent.send_signal(signal.SIGKILL)
+    wait_for(lambda: (r := watch.robot(rid)) is not None and not r.alive, 60, f"{rid} dead")
+    dead = watch.robot(rid)
+    assert dead is not None
+    return dead
+
+
+def _back_and_moving(watch: StateWatch, rid: int, dead: RobotState) -> float:
+    """Wait until the robot is alive again and has moved from where it died; wall seconds."""
+    t0 = time.monotonic()
+    wait_for(lambda: (r := watch.robot(rid)) is not None and r.alive, 90, f"robot {rid} back")
+    back = time.monotonic() - t0
+
+    def moved() -> bool:
+        r = watch.robot(rid)
+        return r is not None and r.alive and math.hypot(r.x - dead.x, r.y - dead.y) > 0.05
+
+    wait_for(moved, 90, f"robot {rid} to move on from where it stopped")
+    return back
+
+
+@pytest.mark.e2e
+def test_an_agent_restarted_after_a_crash_rejoins_and_a_failed_robot_stays_dead(
+    tmp_path: Path, reaper: list
+) -> None:
+    run_id = "rejoin"
+    out = tmp_path / "rejoin"
+    # long enough in simulated time for two agent restarts at any tick rate of this machine
+    launcher = start_run(
+        tmp_path, reaper, "--robots", "4", "--max-time", "1500", "--seed", "2",
+        "--fail", "2@10", "--run-id", run_id, "--out", str(out),
+    )  # fmt: skip
+    watch = watch_run(launcher, run_id)
+    endpoint = find_world_endpoint(launcher.pid)
+    assert endpoint is not None
+    try:
+        wait_for(lambda: watch.t() >= 20, 120, "sim time 20 s (robot 2 killed at 10 s)")
+        # robot 3's process crashes; a new agent claims id 3 explicitly
+        dead3 = _crash_and_wait_dead(launcher.pid, watch, 3)
+        new3 = start_agent(tmp_path, reaper, "agent-3-again", endpoint, run_id, "--robot-id", "3")
+        back3 = _back_and_moving(watch, 3, dead3)
+        # robot 4's crashes; a new agent with the same name (this host's) and no id takes it
+        dead4 = _crash_and_wait_dead(launcher.pid, watch, 4)
+        new4 = start_agent(tmp_path, reaper, "agent-4-again", endpoint, run_id)
+        back4 = _back_and_moving(watch, 4, dead4)
+        # the --fail robot stays dead: its agent, started again, is refused and exits
+        again2 = relayswarm(
+            "agent", "--run-id", run_id, "--connect", endpoint, "--robot-id", "2", timeout=120
+        )
+        assert again2.returncode == 1
+        assert "robot 2 was killed by --fail in this run" in again2.stderr
+        assert launcher.wait(timeout=900) == 0, (tmp_path / "launcher.err").read_text()[-3000:]
+        assert new3.poll() is None and new4.poll() is None  # they drove to the end
+    finally:
+        watch.close()
+    result = read_result(out)
+    fails = {f["robot_id"]: f for f in result["failures"]}
+    assert sorted(fails) == [2, 3, 4] and len(result["failures"]) == 3
+    assert fails[2]["cause"] == "fail" and fails[2]["rejoined_at_s"] is None
+    for rid, dead in ((3, dead3), (4, dead4)):
+        f = fails[rid]
+        assert f["cause"] == "crash"
+        assert dead.alive is False and f["t"] <= f["rejoined_at_s"] <= result["sim_time_s"]
+    final = {row["id"]: row for row in result["robots_final"]}
+    assert [final[i]["alive"] for i in (1, 2, 3, 4)] == [True, False, True, True]
+    # the new processes drive them: the world took their claims (its log names the pids)
+    world_log = (out / "logs" / "world.log").read_text()
+    assert f"robot 3 claimed by pid {new3.pid}" in world_log
+    assert f"robot 4 claimed by pid {new4.pid}" in world_log
+    assert result["sim_time_s"] == pytest.approx(1500.0)
+    print(
+        f"\nREJOIN robot 3 (by id): dead t={fails[3]['t']} s, rejoined t="
+        f"{fails[3]['rejoined_at_s']} s, {back3:.2f} s wall from starting its agent to alive; "
+        f"robot 4 (by name): dead t={fails[4]['t']} s, rejoined t={fails[4]['rejoined_at_s']} s,"
+        f" {back4:.2f} s wall; robot 2 (--fail) refused"
+    )
 
 
 # ------------------------------------------------------------------ lockstep never deadlocks
 
 
-def scenario_file(tmp_path: Path, **top: float) -> Path:
+def scenario_file(tmp_path: Path, name: str = "office_fast_timeout", **top: float) -> Path:
     """office.toml with top-level overrides (added before its first table)."""
     text = resources.files("relayswarm.scenarios").joinpath("office.toml").read_text()
     head, sep, rest = text.partition("\n[")
     extra = "".join(f"{k} = {v}\n" for k, v in top.items())
-    path = tmp_path / "office_fast_timeout.toml"
+    path = tmp_path / f"{name}.toml"
     path.write_text(f"{head}\n{extra}{sep}{rest}")
     return path
 
@@ -307,14 +435,16 @@ class FakeWorld:
         self.publishing.set()
         self.idle = threading.Event()
         self._stop = threading.Event()
-        self._queryable = self.session.declare_queryable(keys.world_claim(run_id), self._claim)
+        self._queryable = self.session.declare_queryable(
+            keys.world_claim_robot(run_id, 1), self._claim
+        )
         self._cmds = self.session.declare_subscriber(keys.cmd(run_id, 1), self._on_cmd)
         self._pub = self.session.declare_publisher(keys.sensors(run_id, 1))
         self._thread = threading.Thread(target=self._loop, daemon=True)
 
     def _claim(self, query: Any) -> None:
         claim = Claim(1, self.sc.seed, self.sc.dt_s, self.sc.controller.model_dump(mode="json"))
-        query.reply(keys.world_claim(self.run_id), encode(claim))
+        query.reply(query.key_expr, encode(claim))
 
     def _on_cmd(self, sample: Any) -> None:
         with self._lock:
@@ -398,4 +528,178 @@ def test_an_agent_without_observations_stops_and_then_carries_on(fake_world: Fak
     print(
         f"\nSTALE stale_after_s={stale}: zero-velocity command {stopped_after:.2f} s after the "
         f"last observation; {stats[0].stale_stops} stale stop(s), {stats[0].steps} steps"
+    )
+
+
+# ------------------------------------------------------------------ deaths, rejoins, checkpoints
+
+
+def _office_episode(robots: int, seed: int, max_time: float, fails: list[FailSpec]) -> Episode:
+    sc = scen.load("office").with_overrides(robots=robots, seed=seed, max_time_s=max_time)
+    return build_episode(sc, load_map(sc.map), fails)
+
+
+def test_deaths_record_the_last_answer_and_only_crashed_robots_rejoin() -> None:
+    ep = _office_episode(3, 1, 60.0, [])
+    for _ in range(50):  # t = 10 s
+        ep.world.step({})
+    ep.robot_died(1, scheduled_t=10.0, last_answered_t=9.8)  # --fail 1@10
+    ep.robot_died(2, last_answered_t=7.0)  # a crash noticed 3 s after its last answer
+    assert ep.died == [
+        {"robot_id": 1, "t": 10.0, "detected_after_s": 0.2, "cause": "fail",
+         "last_answered_s": 9.8, "detected_at_s": 10.0, "rejoined_at_s": None},
+        {"robot_id": 2, "t": 10.0, "detected_after_s": 3.0, "cause": "crash",
+         "last_answered_s": 7.0, "detected_at_s": 10.0, "rejoined_at_s": None},
+    ]  # fmt: skip
+    assert not ep.can_rejoin(1) and ep.can_rejoin(2) and not ep.can_rejoin(3)
+    with pytest.raises(ValueError, match="--fail"):
+        ep.robot_rejoined(1)
+    where = ep.world.positions[2].copy()
+    ep.world.step({})
+    ep.robot_rejoined(2)
+    assert ep.world.alive[2] and (ep.world.positions[2] == where).all()  # where it stopped
+    assert ep.died[1]["rejoined_at_s"] == 10.2 and not ep.can_rejoin(2)
+    ep.robot_died(2)  # a second crash is a second entry
+    assert [d["robot_id"] for d in ep.died] == [1, 2, 2] and ep.can_rejoin(2)
+    ep.robot_died(2, scheduled_t=10.4)  # its --fail came while it was down: no rejoin now
+    assert len(ep.died) == 3 and not ep.can_rejoin(2)
+
+
+def _step_inproc(ep: Episode, controllers: dict[int, Controller], t_end: float) -> None:
+    """run_inproc's loop, with the controllers kept outside (they survive a checkpoint)."""
+    while ep.world.t < t_end - 1e-9:
+        for f in ep.due_failures():
+            controllers.pop(f.robot_id, None)
+            ep.robot_died(f.robot_id, f.t)
+        cmds = {
+            rid: controllers[rid].step(decode(encode(obs), Observation))
+            for rid, obs in ep.world.observations().items()
+        }
+        ep.world.step(cmds)
+        ep.after_step()
+
+
+def test_a_checkpointed_episode_continues_exactly() -> None:
+    """snapshot -> JSON -> a new episode -> restore: the same run as one never interrupted."""
+    fails = [FailSpec(2, 30.0)]
+
+    def controllers(ep: Episode) -> dict[int, Controller]:
+        sc = ep.scenario
+        return {r: Controller(sc.controller, r, sc.seed, sc.dt_s) for r in ep.world.robot_ids}
+
+    whole = _office_episode(4, 6, 40.0, fails)
+    _step_inproc(whole, controllers(whole), 40.0)
+    first = _office_episode(4, 6, 40.0, fails)
+    ctl = controllers(first)
+    _step_inproc(first, ctl, 20.0)
+    saved = json.loads(json.dumps(first.snapshot()))
+    second = _office_episode(4, 6, 40.0, [])  # the pending --fail comes from the checkpoint
+    second.restore(saved)
+    _step_inproc(second, ctl, 40.0)
+    a, b = whole.result(), second.result()
+    assert b.pop("resumed") == [{"tick": 100, "t": 20.0}] and a.pop("resumed") == []
+    assert a == b
+    assert [f["robot_id"] for f in b["failures"]] == [2]
+
+
+# ------------------------------------------------------------------ the world restarts
+
+
+def _log_has(path: Path, text: str) -> bool:
+    return path.exists() and text in path.read_text(errors="replace")
+
+
+@pytest.mark.e2e
+def test_a_killed_world_resumes_from_its_checkpoint_and_the_same_agents_drive_on(
+    tmp_path: Path, reaper: list
+) -> None:
+    run_id, robots, t_end = "restart", 3, 40.0
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    out = tmp_path / "world"
+    sc_path = scenario_file(tmp_path, "office_rt2", realtime_factor=2.0)
+    world_log = tmp_path / "world-1.log"
+
+    def start_world(log: Path, *args: str) -> subprocess.Popen[bytes]:
+        p = subprocess.Popen(
+            [*CLI, "world", *args, "--listen", endpoint, "--wait-timeout", "60"],
+            stdin=subprocess.DEVNULL,
+            stdout=log.open("wb"),
+            stderr=subprocess.STDOUT,
+        )
+        reaper.append(p)
+        return p
+
+    world = start_world(
+        world_log, "--scenario", str(sc_path), "--mode", "realtime", "--robots", str(robots),
+        "--seed", "3", "--max-time", str(t_end), "--run-id", run_id, "--out", str(out),
+        "--checkpoint-every", "2",
+    )  # fmt: skip
+    wait_for(lambda: _log_has(world_log, "waiting for"), 60, "the first world to listen")
+    agents = {
+        k: start_agent(tmp_path, reaper, f"agent-{k}", endpoint, run_id, "--robot-id", str(k))
+        for k in range(1, robots + 1)
+    }
+    watch = StateWatch(endpoint, run_id)
+    try:
+        wait_for(lambda: watch.t() >= 10, 120, "sim time 10 s in the first world")
+        kill_tree(world)  # SIGKILL: no goodbye, no result.json
+        killed_at, t_killed = time.monotonic(), watch.t()
+        watch.latest = None  # from now on, only the new world's states
+        checkpoint = json.loads((out / "checkpoint.json").read_text())
+        ck_world = checkpoint["state"]["episode"]["world"]
+        t_ck = ck_world["tick"] * checkpoint["scenario"]["dt_s"]
+        # every 2 simulated s but at most once a wall second: at 2x real time <= 4 s old
+        assert t_killed - 4.5 <= t_ck <= t_killed + 1.0
+        assert not (out / "result.json").exists()
+        noticed = {}
+        for k in agents:
+            log = tmp_path / f"agent-{k}.log"
+            wait_for(lambda log=log: _log_has(log, "the world went away"), 30, f"agent {k}")
+            noticed[k] = time.monotonic() - killed_at
+        assert all(a.poll() is None for a in agents.values())
+        world2_log = tmp_path / "world-2.log"
+        restarted_at = time.monotonic()
+        world2 = start_world(world2_log, "--resume", str(out))
+        wait_for(lambda: watch.t() > t_ck, 120, "the resumed world to tick")
+        resumed_after = time.monotonic() - restarted_at
+        for k in agents:
+            log = tmp_path / f"agent-{k}.log"
+            wait_for(lambda log=log: _log_has(log, "claimed again"), 30, f"agent {k}'s claim")
+        reclaimed_after = time.monotonic() - restarted_at
+        assert world2.wait(timeout=300) == 0, world2_log.read_text()[-3000:]
+        assert all(a.poll() is None for a in agents.values())  # never restarted
+    finally:
+        watch.close()
+    stopped = {}
+    for k, a in agents.items():  # SIGTERM ends an agent blocked in recv() promptly
+        t0 = time.monotonic()
+        a.send_signal(signal.SIGTERM)
+        assert a.wait(timeout=15) == 0
+        stopped[k] = time.monotonic() - t0
+    result = read_result(out)
+    assert result["resumed"] == [{"tick": ck_world["tick"], "t": pytest.approx(t_ck)}]
+    assert result["sim_time_s"] == pytest.approx(t_end) and result["failures"] == []
+    pids = {p["robot_id"]: p["pid"] for p in result["processes"] if p["role"] == "agent"}
+    assert pids == {k: a.pid for k, a in agents.items()}  # the same processes claimed again
+    final = {row["id"]: row for row in result["robots_final"]}
+    moved = {
+        k: math.hypot(final[k]["x"] - ck_world["positions"][k][0],
+                      final[k]["y"] - ck_world["positions"][k][1])
+        for k in agents
+    }  # fmt: skip
+    assert all(final[k]["alive"] for k in agents)
+    assert sum(d > 0.05 for d in moved.values()) >= 2, moved  # they drove in the new world
+    assert not (out / "checkpoint.json").exists()  # finished: nothing left to resume
+    for k in agents:
+        done = (tmp_path / f"agent-{k}.log").read_text()
+        # the world went twice (killed, then finished) and came back once
+        assert "2 world losses, 1 claims again" in done
+        stale = int(done.split(" stale stops")[0].rsplit(" ", 1)[1])
+        assert stale >= 1  # each stopped its robot while the world was away
+    print(
+        f"\nRESTART world SIGKILLed at t={t_killed:.1f} s, checkpoint t={t_ck:.1f} s; agents "
+        f"noticed after {max(noticed.values()):.2f} s; new world ticking {resumed_after:.2f} s "
+        f"after its start, all ids claimed again after {reclaimed_after:.2f} s; moved since "
+        f"the checkpoint {', '.join(f'{d:.2f}' for d in moved.values())} m; SIGTERM to exit "
+        f"{max(stopped.values()):.2f} s"
     )

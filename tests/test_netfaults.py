@@ -630,14 +630,6 @@ class _OneReadingDriver:
         pass
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="product bug (agent/runner.py + worldserver/server.py): the runner's stale stop "
-    "is Command(tick=last_tick, 0, 0), the tick it already answered, and the lockstep world "
-    "takes the latest command for the tick it collects, so after a wait longer than "
-    "stale_after_s (a partition, a lossy link) the stop replaces the robot's real command "
-    "and the run no longer equals in-process",
-)
 def test_a_stale_stop_does_not_replace_the_command_for_the_same_tick() -> None:
     """What the lockstep runs above saw with the default stale_after_s (1 s), made exact.
 

@@ -30,10 +30,16 @@ from cryptography import x509
 from cryptography.hazmat.primitives import serialization
 from cryptography.x509.oid import ExtendedKeyUsageOID
 
+from agent.driver import Assignment
+from agent.drivers.sim import SimDriver
 from common import keys
+from common import scenario as scen
 from common.zenoh_config import ZenohSettings, free_tcp_port
 from relayswarm import certs, secure
+from relayswarm.inproc import build_episode
 from tests.conftest import CLI, read_result, relayswarm, wait_for
+from worldserver.maps import load_map
+from worldserver.server import WorldServer
 
 pytestmark = pytest.mark.security
 
@@ -248,7 +254,8 @@ def test_right_ca_unknown_name_connects_but_exchanges_nothing(router: Router) ->
     cmds, mine = Inbox(), Inbox()
     world.declare_subscriber(keys.all_cmds(RUN), cmds)
     world.liveliness().declare_token(keys.world_alive(RUN))
-    world.declare_queryable(keys.world_claim(RUN), lambda q: q.reply(q.key_expr, b"world"))
+    for claim_key in (keys.world_claim(RUN), keys.world_claims(RUN)):
+        world.declare_queryable(claim_key, lambda q: q.reply(q.key_expr, b"world"))
     intruder.declare_subscriber(f"{keys.PREFIX}/**", mine)
     pub = intruder.declare_publisher(keys.cmd(RUN, 1))
     legit = r1.declare_publisher(keys.cmd(RUN, 1))
@@ -258,6 +265,7 @@ def test_right_ca_unknown_name_connects_but_exchanges_nothing(router: Router) ->
     world.put(keys.sensors(RUN, 1), b"s")
     _marker(legit, cmds, keys.cmd(RUN, 1), "a second marker")
     replies = list(intruder.get(keys.world_claim(RUN), timeout=2.0))
+    replies += list(intruder.get(keys.world_claim_robot(RUN, 1), timeout=2.0))
     tokens = list(intruder.liveliness().get(f"{keys.PREFIX}/**", timeout=2.0))
     assert cmds.count(lambda k, p: p == b"intruder") == 0
     # (its own puts reach its own subscriber inside its session; nothing else may)
@@ -284,10 +292,13 @@ def _attack(router: Router) -> Figures:
     world.declare_subscriber(keys.all_telemetry(RUN), at_world)
     world.liveliness().declare_subscriber(keys.all_alive(RUN), world_alive, history=True)
     claims: list[str] = []
-    world.declare_queryable(
-        keys.world_claim(RUN),
-        lambda q: (claims.append(str(q.parameters)), q.reply(q.key_expr, b"world")),
-    )
+
+    def answer(q: Any) -> None:
+        claims.append(f"{q.key_expr}?{q.parameters}")
+        q.reply(q.key_expr, b"world")
+
+    for claim_key in (keys.world_claim(RUN), keys.world_claims(RUN)):
+        world.declare_queryable(claim_key, answer)
     w_sensors = {k: world.declare_publisher(keys.sensors(RUN, k)) for k in (2, 3)}
     at_r2, at_r3, at_op = Inbox(), Inbox(), Inbox()
     for key in (_key("sensors", 3), f"{keys.PREFIX}/{RUN}/robot/*/sensors", _key("sensors", 2)):
@@ -324,9 +335,9 @@ def _attack(router: Router) -> Figures:
     fig.tried["put world/state"] = N
     # 3. pose as robot 3 (its liveliness token) and as the world (its claim queryable)
     r2.liveliness().declare_token(_key("alive", 3))
-    r2.declare_queryable(keys.world_claim(RUN), lambda q: q.reply(q.key_expr, b"r2-spoof"))
+    r2.declare_queryable(keys.world_claim_robot(RUN, 3), lambda q: q.reply(q.key_expr, b"r2-spoof"))
     fig.tried["liveliness token robot/3/alive"] = 1
-    fig.tried["queryable world/claim"] = 1
+    fig.tried["queryable world/claim/3"] = 1
     _marker(r2_cmd, at_world, keys.cmd(RUN, 2), "robot 2's marker after its attempts")
     r2.liveliness().declare_token(_key("alive", 2))
     wait_for(lambda: world_alive.has(_key("alive", 2), b""), 15, "robot 2's own token")
@@ -345,13 +356,15 @@ def _attack(router: Router) -> Figures:
     every = zenoh.ConsolidationMode.NONE  # same-key replies would otherwise be merged into one
     answers = [
         r.ok.payload.to_bytes()
-        for r in r3.get(keys.world_claim(RUN), timeout=3.0, consolidation=every)
+        for r in r3.get(keys.world_claim_robot(RUN, 3), timeout=3.0, consolidation=every)
         if r.ok
     ]
     peek = list(r2.liveliness().get(_key("alive", 3), timeout=2.0))
     fig.tried["liveliness query robot/3/alive"] = 1
-    # robot 2 may *ask* for id 3 (query parameters are invisible to the ACL), see the docs
-    list(r2.get(f"{keys.world_claim(RUN)}?id=3", timeout=3.0))
+    # claim id 3: on robot 3's own claim key, and on the any-id key with ?id=3 (the ACL cannot
+    # see parameters, which is why robots may not query that key at all)
+    for claim in (f"{keys.world_claim_robot(RUN, 3)}?by=r2", f"{keys.world_claim(RUN)}?id=3;by=r2"):
+        list(r2.get(claim, timeout=3.0))
 
     def at(inbox: Inbox, key: str, payload: bytes | None = None) -> int:
         return inbox.count(lambda k, p: k == key and (payload is None or p == payload))
@@ -362,7 +375,7 @@ def _attack(router: Router) -> Figures:
         "put robot/3/sensors": at(at_r3, keys.sensors(RUN, 3), b"r2-spoof"),
         "put world/state": at(at_op, keys.world_state(RUN)),
         "liveliness token robot/3/alive": at(world_alive, _key("alive", 3)),
-        "queryable world/claim": answers.count(b"r2-spoof"),
+        "queryable world/claim/3": answers.count(b"r2-spoof"),
         # robot 2's own session delivers its own puts to its own subscribers locally (zenoh
         # does that without the network); only what came from elsewhere counts here
         "receive robot/3/sensors": at(at_r2, keys.sensors(RUN, 3), b"world"),
@@ -371,8 +384,10 @@ def _attack(router: Router) -> Figures:
         "liveliness query robot/3/alive": len(peek),
     }
     assert answers.count(b"world") == 1
-    fig.tried["claim id 3 (query parameters)"] = 1
-    fig.delivered["claim id 3 (query parameters)"] = sum("id=3" in c for c in claims)
+    fig.tried["claim id 3 (world/claim/3, world/claim?id=3)"] = 2
+    fig.delivered["claim id 3 (world/claim/3, world/claim?id=3)"] = sum(
+        "by=r2" in c for c in claims
+    )
     return fig
 
 
@@ -380,10 +395,7 @@ def test_robot_2_cannot_command_robot_3_nor_read_its_sensors(
     router: Router, tmp_path: Path
 ) -> None:
     fig = _attack(router)
-    blocked = {k: v for k, v in fig.delivered.items() if k != "claim id 3 (query parameters)"}
-    assert blocked == dict.fromkeys(blocked, 0), blocked
-    # the known limit of key-based ACL: the claim query itself reaches the world (docs)
-    assert fig.delivered["claim id 3 (query parameters)"] == 1
+    assert fig.delivered == dict.fromkeys(fig.delivered, 0), fig.delivered
     # the router's own log of denied ingress messages: exactly the puts robot 2 tried
     denied = router.denied()
     put = lambda key: denied.get(("Put", key), 0)  # noqa: E731
@@ -413,7 +425,76 @@ def test_control_without_acl_the_same_attack_succeeds(open_router: Router) -> No
     assert fig.delivered["receive robot/3/sensors"] >= N
     assert fig.delivered["receive robot/3/cmd"] >= N
     assert fig.delivered["liveliness token robot/3/alive"] >= 1
-    assert fig.delivered["queryable world/claim"] == 1
+    assert fig.delivered["queryable world/claim/3"] == 1
+    assert fig.delivered["claim id 3 (world/claim/3, world/claim?id=3)"] == 2
+
+
+def test_robot_2_cannot_claim_robot_3s_id_and_robot_3_claims_it_at_once(router: Router) -> None:
+    """One claim key per robot: robot K's certificate may query `world/claim/K` only.
+
+    Against a real WorldServer (the world's certificate) and real SimDrivers: robot 2 claims
+    its own id (so the route to the world's claims works), then asks for id 3 on robot 3's
+    claim key and on the any-id key; neither query reaches the world, so robot 3's own claim
+    afterwards is answered at once instead of being locked out for CLAIM_HOLD_S.
+    """
+    sc = scen.load("office").with_overrides(robots=ROBOTS, seed=1)
+    world_id = certs.Identity.of(router.certs_dir, certs.WORLD)
+    server = WorldServer(
+        build_episode(sc, load_map(sc.map), []),
+        RUN,
+        secure.client_settings(world_id, router.endpoint),
+    )
+    server.open()
+    done = threading.Event()
+
+    def serve() -> None:  # the world's loop before tick 0: claims, then presence
+        while not done.is_set():
+            server._serve_claims()
+            server._drain(0.02, None)
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    drivers: list[SimDriver] = []
+
+    def agent(k: int) -> SimDriver:
+        ident = certs.Identity.of(router.certs_dir, certs.robot_cn(k))
+        d = SimDriver(secure.client_settings(ident, router.endpoint), RUN, k, claim_timeout_s=15)
+        drivers.append(d)
+        d.open()
+        return d
+
+    try:
+        assert agent(2).assignment == Assignment(2, 1, sc.dt_s, sc.controller)
+        wait_for(lambda: 2 in server.present(), 15, "robot 2's token at the world")
+        r2 = router.open("robot-2")
+        every = zenoh.ConsolidationMode.NONE
+        attempts = {
+            keys.world_claim_robot(RUN, 3): "pid=1;name=r2",
+            keys.world_claim(RUN): "id=3;pid=1;name=r2",
+        }
+        replies = [
+            r
+            for key, params in attempts.items()
+            for r in r2.get(f"{key}?{params}", timeout=3.0, consolidation=every)
+        ]
+        assert replies == []
+        assert 3 not in server.robots  # no claim for robot 3 reached the world
+        t0 = time.monotonic()
+        r3 = agent(3)
+        took = time.monotonic() - t0
+        assert r3.assignment is not None and r3.assignment.robot_id == 3
+        assert took < WorldServer.CLAIM_HOLD_S / 4  # at once, not after robot 2's hold
+        wait_for(lambda: 3 in server.present(), 15, "robot 3's token at the world")
+        denied = router.denied()
+        for key in attempts:
+            assert denied.get(("Query", key), 0) == 1, denied
+    finally:
+        for d in drivers:
+            d.close()
+        done.set()
+        thread.join(10)
+        server.close()
+    print(f"\nCLAIM robot 2 asked for id 3 twice: 0 replies, 2 denied; robot 3 in {took:.2f} s")
 
 
 # ---------------------------------------------------------------- whole runs

@@ -128,4 +128,6 @@ def test_agent_code_subscribes_to_its_sensor_key_only() -> None:
                 and getattr(node.func, "attr", "") == "declare_subscriber"
             ):
                 calls.append((path, ast.unparse(node.args[0]) if node.args else ""))
-    assert calls and all(arg.startswith("keys.sensors(") for _, arg in calls), calls
+    # and the world's liveliness token (its presence, nothing about any robot): see sim.py
+    own = ("keys.sensors(", "keys.world_alive(")
+    assert calls and all(arg.startswith(own) for _, arg in calls), calls

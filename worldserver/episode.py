@@ -5,7 +5,9 @@ order (failures due -> observations -> commands -> step -> sample), which is wha
 lockstep results identical for a seed. It samples the paper's metrics once per simulated
 second, ends the run at max time or once the network has settled (coverage flat within the
 scenario's tolerance and the fraction connected to the base unchanged, for a whole settle
-window), and assembles the `result.json` fields it owns (DESIGN section 4).
+window), and assembles the `result.json` fields it owns (DESIGN section 4). Its state can be
+saved and loaded as plain data (``snapshot``/``restore``), so that a world server killed
+mid-run can be restarted from its last checkpoint instead of from tick 0.
 """
 
 from __future__ import annotations
@@ -63,11 +65,13 @@ class Episode:
     late_commands: int = 0
     rejected_messages: int = 0
     settled: bool = False
+    resumed: list[dict[str, Any]] = field(default_factory=list)  # each restart from a checkpoint
 
     def __post_init__(self) -> None:
         self._pending_failures = sorted(self.failures, key=lambda f: f.t)
         self._next_sample_t = 0.0
         self._initial: Sample | None = None
+        self._stays_dead: set[int] = set()  # crashed, then their --fail came: no rejoin
         self.sample()
 
     # ------------------------------------------------------------ schedule
@@ -78,19 +82,56 @@ class Episode:
         self._pending_failures = [f for f in self._pending_failures if f not in due]
         return due
 
-    def robot_died(self, robot_id: int, scheduled_t: float | None = None) -> None:
-        """Mark a robot dead in the world and record when it died and when we noticed."""
+    def robot_died(
+        self,
+        robot_id: int,
+        scheduled_t: float | None = None,
+        last_answered_t: float | None = None,
+    ) -> None:
+        """Mark a robot dead in the world and record when it died and how long we took to see it.
+
+        ``scheduled_t``: a `--fail` (the fault injection; such a robot stays dead), else its
+        process died on its own (a crash: it may rejoin). ``last_answered_t``: the sim time of
+        the last observation it answered, so ``detected_after_s`` is detection minus that; None
+        means the tick before this one (in process every robot answers every tick).
+        """
         if not self.world.alive[robot_id]:
+            if scheduled_t is not None:  # a --fail due while it was down: it stays dead now
+                self._stays_dead.add(robot_id)
             return
         self.world.kill(robot_id)
-        t_died = self.world.t if scheduled_t is None else scheduled_t
+        now = self.world.t
+        t_died = now if scheduled_t is None else scheduled_t
+        if last_answered_t is None:
+            last_answered_t = max(now - self.world.dt, 0.0)
         self.died.append(
             {
                 "robot_id": robot_id,
                 "t": round(t_died, 6),
-                "detected_after_s": round(self.world.t - t_died, 6),
+                "detected_after_s": round(max(now - last_answered_t, 0.0), 6),
+                "cause": "crash" if scheduled_t is None else "fail",
+                "last_answered_s": round(last_answered_t, 6),
+                "detected_at_s": round(now, 6),
+                "rejoined_at_s": None,
             }
         )
+
+    def _last_death(self, robot_id: int) -> dict[str, Any] | None:
+        return next((d for d in reversed(self.died) if d["robot_id"] == robot_id), None)
+
+    def can_rejoin(self, robot_id: int) -> bool:
+        """Dead because its process died (not a `--fail`): a restarted agent may take it back."""
+        last = self._last_death(robot_id)
+        crashed = last is not None and last["cause"] == "crash"
+        return crashed and not self.world.alive[robot_id] and robot_id not in self._stays_dead
+
+    def robot_rejoined(self, robot_id: int) -> None:
+        """A restarted agent took a crashed robot back: it carries on from where it stopped."""
+        last = self._last_death(robot_id)
+        if last is None or not self.can_rejoin(robot_id):
+            raise ValueError(f"robot {robot_id} cannot rejoin: it is alive or was killed by --fail")
+        self.world.revive(robot_id)
+        last["rejoined_at_s"] = round(self.world.t, 6)
 
     # ------------------------------------------------------------ sampling
 
@@ -126,6 +167,46 @@ class Episode:
         # Settled: coverage flat and the graph's reach to the base unchanged for a whole window.
         flat = top > 0 and (top - min(cover)) / top <= sc.settle_tolerance
         return flat and len(connected) == 1
+
+    # ------------------------------------------------------------ checkpoints
+
+    def snapshot(self) -> dict[str, Any]:
+        """Everything that changes as the run goes, as JSON-safe data (see restore)."""
+        first = self._initial
+        assert first is not None
+        return {
+            "world": self.world.snapshot(),
+            "samples": [[s.t, s.coverage_m2, s.connected_fraction] for s in self.samples],
+            "initial": [first.t, first.coverage_m2, first.connected_fraction],
+            "next_sample_t": self._next_sample_t,
+            "pending_failures": [[f.robot_id, f.t] for f in self._pending_failures],
+            "behaviour_sets": {str(k): v for k, v in self.behaviour_sets.items()},
+            "died": self.died,
+            "late_commands": self.late_commands,
+            "rejected_messages": self.rejected_messages,
+            "settled": self.settled,
+            "resumed": self.resumed,
+            "stays_dead": sorted(self._stays_dead),
+        }
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Continue from a snapshot() of an episode built from the same scenario and map.
+
+        The failures still pending come from the snapshot (the ones before it have happened).
+        """
+        self.world.restore(state["world"])
+        self.samples = [Sample(*row) for row in state["samples"]]
+        self._initial = Sample(*state["initial"])
+        self._next_sample_t = float(state["next_sample_t"])
+        self._pending_failures = [FailSpec(int(k), float(t)) for k, t in state["pending_failures"]]
+        self.failures = list(self._pending_failures)
+        self.behaviour_sets = {int(k): v for k, v in state["behaviour_sets"].items()}
+        self.died = [dict(d) for d in state["died"]]
+        self.late_commands = int(state["late_commands"])
+        self.rejected_messages = int(state["rejected_messages"])
+        self.settled = bool(state["settled"])
+        self._stays_dead = {int(k) for k in state["stays_dead"]}
+        self.resumed = [*state["resumed"], {"tick": self.world.tick, "t": round(self.world.t, 6)}]
 
     @property
     def latest(self) -> Sample:
@@ -183,6 +264,7 @@ class Episode:
             "rejected_messages": self.rejected_messages,
             "late_commands": self.late_commands,
             "failures": self.died,
+            "resumed": self.resumed,
             "coverage_series": [
                 [round(s.t, 3), round(s.coverage_m2, 3), round(s.connected_fraction, 4)]
                 for s in self.samples

@@ -9,6 +9,12 @@ answer a repeated tick with the same command, so a lost message costs time, neve
 Zenoh callbacks only enqueue raw bytes; all decoding, counting and zenoh calls happen in this
 loop. Anything malformed, spoofed (a command whose robot field is not the key's robot) or
 unexpected is counted in ``rejected_messages`` and dropped.
+
+Robots come and go: a robot whose agent process dies (its liveliness token goes) is marked
+dead; if it died on its own (not by ``--fail``) a restarted agent may claim it again and the
+robot carries on from where it stopped, at the next tick boundary. ``snapshot``/``restore`` and
+the ``checkpoint`` hook let a world killed mid-run be restarted from its last checkpoint; the
+agents, which keep their tokens, claim their ids again from the new world.
 """
 
 from __future__ import annotations
@@ -42,6 +48,12 @@ class _Robot:
     name: str | None = None  # the claimant's stable identity (its host name by default)
     seen: bool = False  # its liveliness token has appeared since the claim
     nonce: str | None = None  # the claim's own token: the same claim retried gets the same id
+    zid: str | None = None  # the claimant's zenoh session: the same session again is the same agent
+
+    @property
+    def claimed(self) -> bool:
+        """Someone claimed it from this world (else: only a token seen, e.g. after a restart)."""
+        return any(v is not None for v in (self.pid, self.name, self.nonce, self.zid))
 
 
 @dataclass
@@ -52,6 +64,11 @@ class WorldServer:
     stop_requested: Callable[[], bool] = lambda: False
     on_state: Callable[[WorldState], None] | None = None
     robots: dict[int, _Robot] = field(default_factory=dict)
+    # called at a tick boundary every checkpoint_every_s simulated seconds (0: never), at most
+    # once per CHECKPOINT_MIN_WALL_S of wall time, so that a fast lockstep run is not all writing
+    checkpoint: Callable[[], None] | None = None
+    checkpoint_every_s: float = 0.0
+    log: Callable[[str], None] = lambda message: None
 
     def __post_init__(self) -> None:
         keys.check_run_id(self.run_id)
@@ -60,6 +77,9 @@ class WorldServer:
         self._entities: list[Any] = []
         self._sensor_pubs: dict[int, Any] = {}
         self._commands: dict[int, Command] = {}
+        self._answered: dict[int, int] = {}  # robot -> the last tick it sent a command for
+        self._rejoining: dict[int, float] = {}  # crashed robot -> when a new agent claimed it
+        self._scheduled: dict[int, float] = {}  # --fail kills sent, not yet seen
         self.tick0_wall: float | None = None
 
     # ------------------------------------------------------------ lifecycle
@@ -86,7 +106,8 @@ class WorldServer:
             ),
         ]
         self._claims = s.declare_queryable(keys.world_claim(self.run_id))
-        self._entities.append(self._claims)
+        self._robot_claims = s.declare_queryable(keys.world_claims(self.run_id))
+        self._entities += [self._claims, self._robot_claims]
         self._state_pub = s.declare_publisher(keys.world_state(self.run_id))
         self._entities.append(self._state_pub)
         reliable = {
@@ -111,45 +132,78 @@ class WorldServer:
     # ------------------------------------------------------------ claims and presence
 
     CLAIM_HOLD_S = 10.0  # an id claimed but whose token has not appeared yet stays held this long
+    CHECKPOINT_MIN_WALL_S = 1.0
 
     def _serve_claims(self) -> None:
-        """Answer id claims (parameters ``pid``; optional ``id``, ``name``, ``nonce``).
-
-        ``name`` is the agent's stable identity (its host name unless given): the world
-        remembers which ids each name held, so an agent that restarts gets its old id back
-        when that id is free. ``nonce`` is one claim's own token: an agent that retries
-        because a reply was late gets the id it was already given, not a second one.
-        """
+        """Answer id claims on both claim keys (see _claim); claims for a given id go first,
+        so that an any-id claim arriving at the same moment does not take one of those ids."""
         for r in self.robots.values():
             r.seen = r.seen or r.present
-        while (query := self._claims.try_recv()) is not None:
-            params = query.parameters
-            pid = params.get("pid")
-            wanted = params.get("id")
-            name = params.get("name")
-            nonce = params.get("nonce")
-            try:
-                for label, v in (("agent name", name), ("claim nonce", nonce)):
-                    if v is not None and not (0 < len(v) <= 64 and v.isprintable()):
-                        raise ValueError(f"{label} {v!r} must be 1-64 printable characters")
-                rid = self._assign(int(wanted) if wanted is not None else None, name, nonce)
-            except ValueError as err:
-                query.reply_err(str(err).encode())
-                continue
-            ipid = int(pid) if pid and pid.isdigit() else None
-            self.robots[rid] = _Robot(time.monotonic(), ipid, name=name, nonce=nonce)
-            sc = self.episode.scenario
-            claim = Claim(rid, sc.seed, sc.dt_s, sc.controller.model_dump(mode="json"))
-            query.reply(keys.world_claim(self.run_id), encode(claim))
+        for queryable, per_robot in ((self._robot_claims, True), (self._claims, False)):
+            while (query := queryable.try_recv()) is not None:
+                self._claim(query, per_robot)
 
-    def _assign(self, wanted: int | None, name: str | None = None, nonce: str | None = None) -> int:
+    def _claim(self, query: Any, per_robot: bool) -> None:
+        """One claim: `world/claim/K` for robot K, or `world/claim` for any free id.
+
+        Parameters ``pid``; optional ``name``, ``nonce``, ``zid`` (and ``id`` on the any-id
+        key, the old form). ``name`` is the agent's stable identity (its host name unless
+        given): the world remembers which ids each name held, so an agent that restarts gets
+        its old id back when that id is free. ``nonce`` is one claim's own token: an agent that
+        retries because a reply was late gets the id it was already given, not a second one.
+        ``zid`` is the agent's zenoh session: after a world restart the same session claims
+        its id again although its token never went.
+        """
+        params = query.parameters
+        pid, name, nonce, zid = (params.get(k) for k in ("pid", "name", "nonce", "zid"))
+        try:
+            for label, v in (("agent name", name), ("claim nonce", nonce), ("session id", zid)):
+                if v is not None and not (0 < len(v) <= 64 and v.isprintable()):
+                    raise ValueError(f"{label} {v!r} must be 1-64 printable characters")
+            wanted = params.get("id")
+            if per_robot:
+                rid_of_key = keys.claim_robot_id_of(str(query.key_expr))
+                if rid_of_key is None or wanted not in (None, str(rid_of_key)):
+                    raise ValueError(f"{query.key_expr} is not a claim for one robot id")
+                want: int | None = rid_of_key
+            else:
+                want = int(wanted) if wanted is not None else None
+            rid = self._assign(want, name, nonce, zid)
+        except ValueError as err:
+            query.reply_err(str(err).encode())
+            return
+        now = time.monotonic()
+        old = self.robots.get(rid)
+        present = old is not None and old.present
+        ipid = int(pid) if pid and pid.isdigit() else None
+        self.robots[rid] = _Robot(
+            now, ipid, present=present, name=name, seen=present, nonce=nonce, zid=zid
+        )
+        if not self.episode.world.alive[rid]:
+            self._rejoining[rid] = now  # revived once its new token shows up
+        self.log(f"robot {rid} claimed by pid {ipid} (name {name})")
+        sc = self.episode.scenario
+        claim = Claim(rid, sc.seed, sc.dt_s, sc.controller.model_dump(mode="json"))
+        query.reply(query.key_expr, encode(claim))
+
+    def _assign(
+        self,
+        wanted: int | None,
+        name: str | None = None,
+        nonce: str | None = None,
+        zid: str | None = None,
+    ) -> int:
         """A free id: the asked-for one, else one this name held before, else a fresh one.
 
         Held: a live token, or a claim younger than CLAIM_HOLD_S whose token has not shown up
         yet. Fresh ids (no other name held them) go first, so a restarting agent's old id
-        is still free when it comes back.
+        is still free when it comes back. A held id is given again to the session that holds
+        it, and to anyone when only a token no claim of this world accounts for holds it (a
+        restarted world). A dead robot is given out only if it crashed (not `--fail`), to an
+        agent asking for its id or bearing the name that held it.
         """
-        world = self.episode.world
+        ep = self.episode
+        world = ep.world
         now = time.monotonic()
         if nonce is not None:  # the same claim again: its reply came too late
             for rid, r in self.robots.items():
@@ -166,22 +220,44 @@ class WorldServer:
                 raise ValueError(
                     f"robot id {wanted} does not exist in this run (1..{len(world.robot_ids)})"
                 )
-            if wanted in held:
+            r = self.robots.get(wanted)
+            again = r is not None and ((zid is not None and r.zid == zid) or not r.claimed)
+            if wanted in held and not again:
                 raise ValueError(f"robot id {wanted} is already claimed by a live agent")
-            if not world.alive[wanted]:
-                raise ValueError(f"robot {wanted} is dead in this run")
+            if not world.alive[wanted] and not ep.can_rejoin(wanted):
+                raise ValueError(f"robot {wanted} was killed by --fail in this run: it stays dead")
             return wanted
-        free = [rid for rid in world.robot_ids if rid not in held and world.alive[rid]]
-        if not free:
-            raise ValueError("every robot id of this run is taken")
 
         def owner(rid: int) -> str | None:
             r = self.robots.get(rid)
             return r.name if r is not None else None
 
+        free = [
+            rid
+            for rid in world.robot_ids
+            if rid not in held and (world.alive[rid] or ep.can_rejoin(rid))
+        ]
         mine = [rid for rid in free if name is not None and owner(rid) == name]
-        fresh = [rid for rid in free if owner(rid) is None]
-        return (mine or fresh or free)[0]
+        fresh = [rid for rid in free if owner(rid) is None and world.alive[rid]]
+        alive = [rid for rid in free if world.alive[rid]]
+        choice = mine or fresh or alive
+        if not choice:
+            raise ValueError("every robot id of this run is taken")
+        return choice[0]
+
+    def _revive_rejoined(self) -> None:
+        """At a tick boundary: crashed robots claimed again whose new token is up carry on."""
+        for rid, since in list(self._rejoining.items()):
+            r = self.robots.get(rid)
+            if r is not None and r.present:
+                del self._rejoining[rid]
+                if self.episode.can_rejoin(rid):
+                    self.episode.robot_rejoined(rid)
+                    self._answered.pop(rid, None)
+                    t = self.episode.world.t
+                    self.log(f"robot {rid} rejoined at t={t:.1f} s (pid {r.pid})")
+            elif time.monotonic() - since > self.CLAIM_HOLD_S:
+                del self._rejoining[rid]
 
     def _drain(self, timeout: float, tick: int | None) -> None:
         """Handle everything that arrived; wait up to timeout for the first item."""
@@ -209,8 +285,9 @@ class WorldServer:
                 robot.present = True
             else:
                 robot.present = False
-                if self.tick0_wall is not None:
-                    ep.robot_died(rid, self._scheduled.pop(rid, None))
+                if self.tick0_wall is not None and ep.world.alive[rid]:
+                    ep.robot_died(rid, self._scheduled.pop(rid, None), self._answered_t(rid))
+                    self.log(f"robot {rid} lost at t={ep.world.t:.1f} s")
             return
         try:
             msg = decode(payload, Command if kind == "cmd" else Telemetry)
@@ -222,9 +299,21 @@ class WorldServer:
             return
         if isinstance(msg, Telemetry):
             ep.behaviour_sets[rid] = msg.behaviour_set
-        elif tick is None or msg.tick == tick:
+            return
+        if msg.tick <= ep.world.tick:  # it answered that tick: alive then
+            self._answered[rid] = max(self._answered.get(rid, -1), msg.tick)
+        if tick is None:  # realtime: the latest command stands (a stale stop included)
             self._commands[rid] = msg
+        elif msg.tick == tick:
+            # lockstep: the robot's first answer for this tick; a later one for the same tick
+            # is a repeat or its stale stop while the world waited, and must not replace it
+            self._commands.setdefault(rid, msg)
         # a command for an older tick is a late duplicate: not an error, just ignored
+
+    def _answered_t(self, rid: int) -> float | None:
+        """Sim time of the last observation robot rid answered (None: none since it joined)."""
+        tick = self._answered.get(rid)
+        return None if tick is None else tick * self.episode.world.dt
 
     def present(self) -> set[int]:
         return {rid for rid, r in self.robots.items() if r.present}
@@ -268,8 +357,10 @@ class WorldServer:
         for f in self.episode.due_failures():
             robot = self.robots.get(f.robot_id)
             self._scheduled[f.robot_id] = f.t
-            if robot is None or robot.pid is None:
-                self.episode.robot_died(f.robot_id, f.t)
+            # no process to kill, or a robot already dead (its pid may be another's by now)
+            if robot is None or robot.pid is None or not self.episode.world.alive[f.robot_id]:
+                self._rejoining.pop(f.robot_id, None)
+                self.episode.robot_died(f.robot_id, f.t, self._answered_t(f.robot_id))
                 continue
             try:
                 os.kill(robot.pid, signal.SIGKILL)
@@ -279,18 +370,30 @@ class WorldServer:
                 deadline = time.monotonic() + self.episode.scenario.lockstep_timeout_s
                 while self.episode.world.alive[f.robot_id] and time.monotonic() < deadline:
                     self._drain(0.05, None)
-                self.episode.robot_died(f.robot_id, f.t)
+                self.episode.robot_died(f.robot_id, f.t, self._answered_t(f.robot_id))
+
+    def _maybe_checkpoint(self, force: bool = False) -> None:
+        if self.checkpoint is None or self.checkpoint_every_s <= 0:
+            return
+        now, t = time.monotonic(), self.episode.world.t
+        due = t >= self._next_checkpoint_t and now >= self._next_checkpoint_wall
+        if force or due:
+            self.checkpoint()
+            self._next_checkpoint_t = t + self.checkpoint_every_s - 1e-9
+            self._next_checkpoint_wall = now + self.CHECKPOINT_MIN_WALL_S
 
     def run(self) -> None:
         """Lockstep or realtime until the episode finishes or a stop is requested."""
-        self._scheduled: dict[int, float] = {}
         ep = self.episode
         sc = ep.scenario
         self.tick0_wall = time.monotonic()
-        next_state_t = 0.0
+        next_state_t = ep.world.t
+        self._next_checkpoint_t, self._next_checkpoint_wall = ep.world.t, 0.0
         period = sc.dt_s / sc.realtime_factor
         next_tick_wall = time.monotonic()
         while not ep.finished() and not self.stop_requested():
+            self._revive_rejoined()
+            self._maybe_checkpoint()
             self._kill_due()
             world = ep.world
             obs = world.observations()
@@ -312,7 +415,31 @@ class WorldServer:
             if world.t >= next_state_t:
                 self._publish_state()
                 next_state_t = world.t + STATE_EVERY_S - 1e-9
+        if not ep.finished():  # stopped early: keep where it stopped, to resume from
+            self._maybe_checkpoint(force=True)
         self._publish_state(finished=True)
+
+    # ------------------------------------------------------------ checkpoints
+
+    def snapshot(self) -> dict[str, Any]:
+        """The run so far (the episode) and who claimed which robot, as JSON-safe data."""
+        return {
+            "episode": self.episode.snapshot(),
+            "robots": {
+                str(rid): {"pid": r.pid, "name": r.name, "zid": r.zid}
+                for rid, r in self.robots.items()
+                if r.claimed
+            },
+            "answered": {str(rid): tick for rid, tick in self._answered.items()},
+        }
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Continue a snapshot()'s run: its claimants may claim their ids again (same session)."""
+        self.episode.restore(state["episode"])
+        now = time.monotonic()
+        for rid, r in state["robots"].items():
+            self.robots[int(rid)] = _Robot(now, r["pid"], name=r["name"], seen=True, zid=r["zid"])
+        self._answered = {int(rid): int(tick) for rid, tick in state["answered"].items()}
 
     def _collect(self, payloads: dict[int, bytes], tick: int) -> None:
         ep = self.episode

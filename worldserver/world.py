@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 import shapely
@@ -470,6 +471,46 @@ class World:
         if self.alive[robot_id]:
             self.alive[robot_id] = False
             self._version += 1
+
+    def revive(self, robot_id: int) -> None:
+        """A robot whose process restarted carries on from where it stopped."""
+        if not 1 <= robot_id <= self.n_robots:
+            raise ValueError(f"cannot revive robot {robot_id}: robots are 1..{self.n_robots}")
+        if not self.alive[robot_id]:
+            self.alive[robot_id] = True
+            self._version += 1
+
+    # what changes as the world runs (the rest follows from the scenario and the map)
+    _STATE = (
+        "positions",
+        "theta",
+        "alive",
+        "distance_travelled",
+        "_odometry",
+        "_odometry_noisy",
+        "_bumper",
+    )
+
+    def snapshot(self) -> dict[str, Any]:
+        """The dynamic state as JSON-safe data (a checkpoint): restore() continues exactly."""
+        state: dict[str, Any] = {a.lstrip("_"): getattr(self, a).tolist() for a in self._STATE}
+        state["tick"] = self.tick
+        state["noise_rng"] = self._noise_rng.bit_generator.state
+        return state
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Load a snapshot() of a world built from the same scenario and map."""
+        for a in self._STATE:
+            old = getattr(self, a)
+            new = np.array(state[a.lstrip("_")], dtype=old.dtype)
+            if new.shape != old.shape:
+                raise ValueError(f"checkpoint {a.lstrip('_')}: shape {new.shape}, not {old.shape}")
+            setattr(self, a, new)
+        self.tick = int(state["tick"])
+        self.t = self.tick * self.dt
+        self._noise_rng.bit_generator.state = state["noise_rng"]
+        self._pairs_cache = self._links_cache = self._obs_cache = None
+        self._version += 1
 
     def place(self, robot_id: int, xy: tuple[float, float], theta: float | None = None) -> None:
         """Teleport a robot (tests, tools); refuses a pose that overlaps anything.

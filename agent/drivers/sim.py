@@ -4,14 +4,28 @@ It subscribes to this robot's own sensor key only and publishes only its own com
 telemetry keys, so no robot can hear another robot (the paper's rule, kept by the transport).
 The robot id and the controller configuration come from the world's claim queryable, so an
 agent started anywhere with just an endpoint joins the run with the scenario's parameters.
+
+Receive path: the readings go into a zenoh FIFO channel (a ring of one with ``latest_only``)
+and ``read()`` blocks in the caller's thread on its ``recv()``: no callback thread, no Python
+queue, one hand-off less per tick. There is no recv timeout, so the runner keeps the
+stale-reading stop in its own watchdog thread and calls ``interrupt()`` to end a blocked read.
+
+The world may restart mid-run: a thread watches the world's liveliness token, and when the
+token comes back after it went, claims this robot's id again from the new world (the session,
+its subscriber and this robot's own token stay as they are, zenoh reconnects the link).
 """
 
 from __future__ import annotations
 
+import json
 import os
-import queue
+import re
+import secrets
+import socket
+import sys
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 from agent.driver import Assignment
@@ -20,9 +34,18 @@ from common.messages import Claim, Command, Observation, Telemetry, WireError, d
 from common.scenario import ControllerConfig
 from common.zenoh_config import ZenohSettings
 
+SENSOR_QUEUE = 64  # readings buffered; lockstep has one outstanding (plus re-sends)
+# Re-dial a lost world/router every 0.25-1 s (zenoh's default backs off to 4 s): a restarted
+# world gets its robots back within about a second. Not applied over a --zenoh-config file.
+RECONNECT = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+
 
 class ClaimError(RuntimeError):
     """The world refused or never answered this agent's claim."""
+
+
+def _stderr(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
 
 
 class SimDriver:
@@ -41,31 +64,51 @@ class SimDriver:
         self._wanted = robot_id
         self._claim_timeout = claim_timeout_s
         self._latest_only = latest_only  # realtime: act on the newest reading, drop older ones
-        self._inbox: queue.SimpleQueue[bytes] = queue.SimpleQueue()
         self._rejected = 0
         self._session: Any = None
+        self._zid: str | None = None
         self._entities: list[Any] = []
+        self._sensors: Any = None  # the subscriber; its handler is what read() blocks on
+        self._handler: Any = None
+        self._world_watch: Any = None
+        self._watch_thread: threading.Thread | None = None
+        self._lock = threading.Lock()  # interrupt() (another thread) against close()
+        self._interrupted = threading.Event()
+        self._closing = threading.Event()
         self._cmd_pub: Any = None
         self._tel_pub: Any = None
         self.assignment: Assignment | None = None
+        self.world_losses = 0  # times the world's token went
+        self.reclaims = 0  # ids claimed again from a world that came back
+        self.log: Callable[[str], None] = _stderr
 
     # -------------------------------------------------------------- lifecycle
+
+    def _config(self) -> Any:
+        conf = self._settings.to_config()
+        if self._settings.config_file is None and not any(
+            k.startswith("connect/retry") for k in self._settings.extra
+        ):
+            conf.insert_json5("connect/retry", json.dumps(RECONNECT))
+        return conf
 
     def open(self) -> Assignment:
         import zenoh  # opened here, after any fork, never at import
 
-        self._session = zenoh.open(self._settings.to_config())
+        self._zenoh = zenoh
+        self._session = zenoh.open(self._config())
+        self._zid = str(self._session.info.zid())
         claim = self._claim()
         controller = ControllerConfig.model_validate(claim.controller)
         rid = claim.robot
         s = self._session
-        # Callbacks only enqueue bytes: no zenoh calls and no blocking inside them.
-        self._entities.append(
-            s.declare_subscriber(
-                keys.sensors(self._run, rid),
-                lambda sample: self._inbox.put(sample.payload.to_bytes()),
-            )
+        handler = (
+            zenoh.handlers.RingChannel(1)
+            if self._latest_only
+            else zenoh.handlers.FifoChannel(SENSOR_QUEUE)
         )
+        self._sensors = s.declare_subscriber(keys.sensors(self._run, rid), handler)
+        self._handler = self._sensors.handler
         reliable = {
             "congestion_control": zenoh.CongestionControl.BLOCK,
             "reliability": zenoh.Reliability.RELIABLE,
@@ -76,6 +119,14 @@ class SimDriver:
         # The token goes last: once the world sees it, our subscriber already exists.
         self._entities.append(s.liveliness().declare_token(keys.alive(self._run, rid)))
         self.assignment = Assignment(rid, claim.seed, claim.dt, controller)
+        self._wanted = rid  # from now on every claim is for this robot
+        self._world_watch = s.liveliness().declare_subscriber(
+            keys.world_alive(self._run), zenoh.handlers.FifoChannel(16), history=True
+        )
+        self._watch_thread = threading.Thread(
+            target=self._watch_world, name="world-watch", daemon=True
+        )
+        self._watch_thread.start()
         return self.assignment
 
     # The claim's stable identity: set before open(); None means this machine's host name.
@@ -83,71 +134,124 @@ class SimDriver:
     name: str | None = None
 
     def _claim(self) -> Claim:
-        import re
-        import secrets
-        import socket
-
+        """Robot K's own claim key when the id is known, else the any-id key (insecure runs)."""
         name = self.name or re.sub(r"[^A-Za-z0-9_.:-]", "_", socket.gethostname())[:64] or "agent"
-        # nonce: this claim's own token, the same on every retry below (see WorldServer claims)
-        params = f"pid={os.getpid()};name={name};nonce={secrets.token_hex(8)}"
-        params += "" if self._wanted is None else f";id={self._wanted}"
+        # nonce: this claim's own token, the same on every retry below (see WorldServer claims);
+        # zid: this session, which the world recognises when it claims the same id again
+        params = f"pid={os.getpid()};name={name};nonce={secrets.token_hex(8)};zid={self._zid}"
+        if self._wanted is None:
+            key = keys.world_claim(self._run)
+        else:
+            key = keys.world_claim_robot(self._run, self._wanted)
         deadline = time.monotonic() + self._claim_timeout
         last_error = "no world server answered"
         while time.monotonic() < deadline:
-            if self._stop is not None and self._stop.is_set():
+            if (self._stop is not None and self._stop.is_set()) or self._closing.is_set():
                 raise ClaimError("stopped before a robot id was claimed")
-            for reply in self._session.get(f"{keys.world_claim(self._run)}?{params}", timeout=2.0):
+            for reply in self._session.get(f"{key}?{params}", timeout=2.0):
                 if reply.ok is not None:
                     try:
-                        return decode(reply.ok.payload.to_bytes(), Claim)
+                        claim = decode(reply.ok.payload.to_bytes(), Claim)
                     except WireError as err:
                         last_error = f"the world's claim reply was malformed: {err}"
-                else:
-                    message = reply.err.payload.to_string()
-                    raise ClaimError(f"the world refused the claim: {message}")
+                        continue
+                    if self._wanted not in (None, claim.robot):
+                        last_error = f"the world answered with robot {claim.robot}"
+                        continue
+                    return claim
+                message = reply.err.payload.to_string()
+                raise ClaimError(f"the world refused the claim: {message}")
             time.sleep(0.2)
         raise ClaimError(
             f"could not claim a robot id in run {self._run!r} within "
             f"{self._claim_timeout:.0f} s: {last_error}"
         )
 
+    def _watch_world(self) -> None:
+        """Claim our id again each time the world's token returns after it went."""
+        lost = False
+        handler = self._world_watch.handler
+        while not self._closing.is_set():
+            try:
+                sample = handler.recv()
+            except self._zenoh.ZError:  # undeclared by close()
+                return
+            if sample.kind == self._zenoh.SampleKind.DELETE:
+                if not lost:
+                    self.world_losses += 1
+                    self.log("the world went away: waiting for it (the robot stops)")
+                lost = True
+            elif lost:
+                lost = False
+                try:
+                    claim = self._claim()
+                except ClaimError as err:
+                    self.log(f"the world came back but {err}")
+                    continue
+                except Exception as err:  # the session closing under us
+                    if not self._closing.is_set():
+                        self.log(f"claiming again failed: {type(err).__name__}: {err}")
+                    continue
+                self.reclaims += 1
+                self.log(f"the world came back: robot {claim.robot} claimed again")
+
+    def interrupt(self) -> None:
+        """End a read() blocked in recv, from another thread (a prompt stop on SIGTERM)."""
+        self._interrupted.set()
+        with self._lock:
+            if self._sensors is not None:
+                self._sensors.undeclare()  # the handler's recv() then raises "closed"
+                self._sensors = None
+
     def close(self) -> None:
         if self._session is None:
             return
+        self._closing.set()
         try:
             if self._cmd_pub is not None and self.assignment is not None:
                 self._cmd_pub.put(encode(Command(self.assignment.robot_id, 0, 0.0, 0.0)))
-            for entity in reversed(self._entities):
-                entity.undeclare()
+            with self._lock:
+                for entity in reversed(self._entities):
+                    entity.undeclare()
+                if self._sensors is not None:
+                    self._sensors.undeclare()
+                    self._sensors = None
+                if self._world_watch is not None:
+                    self._world_watch.undeclare()
+                    self._world_watch = None
         finally:
             self._entities.clear()
+            if self._watch_thread is not None:
+                self._watch_thread.join(timeout=5.0)
             self._session.close()
             self._session = None
 
     # -------------------------------------------------------------- I/O
 
-    def read(self, timeout: float) -> Observation | None:
-        deadline = time.monotonic() + timeout
-        while True:
-            remaining = deadline - time.monotonic()
+    def _next_sample(self, deadline: float | None) -> Any:
+        """The next sample; None once interrupted or (with a deadline) when it passes."""
+        if self._interrupted.is_set():
+            return None
+        try:
+            if deadline is None:
+                return self._handler.recv()
+            while (sample := self._handler.try_recv()) is None:
+                if time.monotonic() >= deadline or self._interrupted.is_set():
+                    return None
+                time.sleep(0.001)
+            return sample
+        except self._zenoh.ZError:  # the subscriber was undeclared: interrupted
+            return None
+
+    def read(self, timeout: float | None = None) -> Observation | None:
+        """The next reading. ``timeout=None``: block until one arrives or ``interrupt()``."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while (sample := self._next_sample(deadline)) is not None:
             try:
-                payload = (
-                    self._inbox.get(timeout=max(remaining, 0.0))
-                    if remaining > 0
-                    else self._inbox.get_nowait()
-                )
-            except queue.Empty:
-                return None
-            if self._latest_only:
-                while True:
-                    try:
-                        payload = self._inbox.get_nowait()
-                    except queue.Empty:
-                        break
-            try:
-                return decode(payload, Observation)
+                return decode(sample.payload.to_bytes(), Observation)
             except WireError:
                 self._rejected += 1
+        return None
 
     def write(self, command: Command) -> None:
         self._cmd_pub.put(encode(command))
