@@ -67,8 +67,8 @@ value = st.recursive(
     lambda c: st.lists(c, max_size=6) | st.dictionaries(scalar, c, max_size=6),
     max_leaves=25,
 )
-# Scenario keys without control characters: a key with a newline is a known bug (a two-line
-# message), pinned separately by test_a_scenario_key_with_a_newline_gives_one_line.
+# Scenario keys without control characters: a key with a newline (once a two-line message)
+# is tested on its own by test_a_scenario_key_with_a_newline_gives_one_line.
 key_text = st.text(st.characters(blacklist_categories=("Cc", "Cs", "Zl", "Zp")), max_size=8)
 scenario_value = st.recursive(
     st.one_of(st.none(), st.booleans(), st.integers(), any_float, st.text(max_size=20)),

@@ -360,22 +360,17 @@ def _realtime(tmp: Path) -> Path:
 
 
 def _patient(tmp: Path) -> Path:
-    """Lockstep whose bounded waits outlast any wait here (30 s each): exactness is testable.
+    """Lockstep whose bounded wait outlasts any wait here (30 s): exactness is testable.
 
-    - `stale_after_s` (agent, default 1 s): a stale stop in lockstep replaces the robot's real
-      command for the tick the world is still collecting (the product bug pinned by
-      test_a_stale_stop_does_not_replace_the_command_for_the_same_tick), so any wait over
-      1 s for another robot can make the run differ from in-process; it did in 2 of 2
-      150-tick runs on the lossy link.
-    - `lockstep_timeout_s` (world, default 5 s): TCP's retransmission timer doubles from
-      200 ms, so five losses of one segment in a row (1e-5 at 10 %, a few percent of runs of
-      ~1,500 segments) or a 3 s partition can hold a command past 5 s: a late command,
-      zero velocity for that tick, another run.
-    Neither field changes what the controller or the world compute.
+    `lockstep_timeout_s` (world, default 5 s): TCP's retransmission timer doubles from
+    200 ms, so five losses of one segment in a row (1e-5 at 10 %, a few percent of runs of
+    ~1,500 segments) or a 3 s partition can hold a command past 5 s: a late command, zero
+    velocity for that tick, another run. It does not change what the world computes. The
+    agents keep the default `stale_after_s` (1 s): their stale stops during the waits must
+    not change the run (they once did, see
+    test_a_stale_stop_does_not_replace_the_command_for_the_same_tick).
     """
-    return _scenario(
-        tmp, "patient", top="lockstep_timeout_s = 30.0\n", controller="stale_after_s = 30.0\n"
-    )
+    return _scenario(tmp, "patient", top="lockstep_timeout_s = 30.0\n")
 
 
 def _start_poses() -> dict[int, tuple[float, float]]:
@@ -508,9 +503,11 @@ def test_realtime_survives_a_short_partition(net: Net) -> None:
 @pytest.mark.multihost
 @pytest.mark.timeout(120)
 def test_lockstep_survives_a_short_partition_and_still_equals_inproc(net: Net) -> None:
-    run_args = ("--scenario", str(_patient(net.tmp)), "--max-time", str(LOCKSTEP_MAX_T))
+    # 300 ticks, cut at tick 10: on a clean link the rest takes ~1 s, far longer than it takes
+    # to see tick 10 and cut the link (75 ticks cut at t = 5 s finished first under load)
+    run_args = ("--scenario", str(_patient(net.tmp)), "--max-time", str(4 * LOCKSTEP_MAX_T))
     ref = _inproc(net, "ref", *run_args)
-    outcome, window = net.run(*run_args, partition_at=5.0)
+    outcome, window = net.run(*run_args, partition_at=2.0)
     assert window is not None
     r = outcome.result
     _same_run(net, r, ref, "ref")
