@@ -27,6 +27,14 @@ being the neighbours the :class:`agent.neighbours.NeighbourTable` currently keep
   reading, bearings uniform, radius spread log-normally by the assumed RSSI noise. Bearings
   are unobservable until the robot has moved: range-only measurements need a baseline.
 
+  With ``bearing_max_neighbours`` = K, ``present`` is the K strongest neighbours only, so a
+  neighbour that drops out of the top K *drops* its filter (and restarts on the ring if it
+  comes back), exactly as one forgotten by the timeout. Keeping it would not be free: a cloud
+  left unpredicted goes stale as the robot moves and turns, and predicting it is most of a
+  filter's cost, so "keep" would mean "run" and the bound would be gone; and nothing uses its
+  bearing, since the force sums take the c <= K strongest. The cost is a fresh filter each time
+  two neighbours swap ranks K and K + 1, which is why K should be a few times c.
+
 Resampling uses the systematic scheme of ``filterpy.monte_carlo.systematic_resample``, batched
 over the neighbours that need it (:func:`systematic_resample_rows`, tested index-for-index
 against filterpy's): filterpy's own function draws its offset from numpy's global generator,
@@ -79,8 +87,7 @@ def make_estimator(
     )
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
+_TWO_PI = 2.0 * math.pi
 
 
 class OracleBearings:
@@ -101,16 +108,18 @@ class OracleBearings:
         dtheta = obs.odometry[2]
         ids = sorted(present)
         noise = (
-            self._rng.normal(0.0, self._sigma, size=len(ids))
+            self._rng.normal(0.0, self._sigma, size=len(ids)).tolist()
             if self._sigma > 0
-            else np.zeros(len(ids))
+            else [0.0] * len(ids)
         )
+        # Python floats, not numpy scalars (3x faster a neighbour): the same IEEE sums, and
+        # float % is numpy's remainder (fmod, then the divisor's sign), so the same bits
         out: dict[int, float] = {}
         for nid, e in zip(ids, noise, strict=True):
             if nid in truth:
-                out[nid] = float(_wrap(np.float64(truth[nid] + e)))
+                out[nid] = (truth[nid] + e + math.pi) % _TWO_PI - math.pi
             elif nid in self._last:  # not in the truth this tick: carry it through our own turn
-                out[nid] = float(_wrap(np.float64(self._last[nid] - dtheta)))
+                out[nid] = (self._last[nid] - dtheta + math.pi) % _TWO_PI - math.pi
         self._last = out
         return dict(out)
 
@@ -181,7 +190,11 @@ class ParticleBearings:
         pos @= rot
         noise = self._rng.random((k, p, 2))
         noise *= 2.0 * self._q
-        noise += shift
+        # per axis, not `noise += shift`: broadcasting a (2,) over the last axis runs numpy's
+        # inner loop two elements at a time (3x slower); the sums are the same, bit for bit
+        flat = noise.reshape(-1, 2)
+        flat[:, 0] += shift[0]
+        flat[:, 1] += shift[1]
         pos += noise
         # weight by the RSSI likelihood: residual/sigma = (z - p0 + 5 n log10(d^2)) / sigma,
         # scaled to 0 for the neighbours not heard this tick
@@ -208,8 +221,11 @@ class ParticleBearings:
         if degenerate.size:
             idx = systematic_resample_rows(w[degenerate], self._rng.random(degenerate.size))
             pos[degenerate] = pos[degenerate[:, None], idx]
-            spread = ROUGHENING * pos[degenerate].std(axis=1, keepdims=True)
-            pos[degenerate] += self._rng.normal(0.0, 1.0, (degenerate.size, p, 2)) * spread
+            spread = ROUGHENING * pos[degenerate].std(axis=1)  # (m, 2)
+            jitter = self._rng.normal(0.0, 1.0, (degenerate.size, p, 2))
+            jitter[..., 0] *= spread[:, 0:1]  # per axis, for the reason given above
+            jitter[..., 1] *= spread[:, 1:2]
+            pos[degenerate] += jitter
             pos[degenerate, : self._fresh] = self._ring(rssi[degenerate], self._fresh)
             w[degenerate] = 1.0 / p
         # bearing of the weighted mean position

@@ -6,7 +6,8 @@ give the same commands, in any process, on any transport. One step:
 
 1. integrate the odometry heading (random-walk holds a direction in that frame);
 2. smooth RSSI and forget quiet neighbours (:mod:`agent.neighbours`);
-3. estimate bearings (:mod:`agent.bearing`, ``pf`` or ``oracle``);
+3. estimate bearings (:mod:`agent.bearing`, ``pf`` or ``oracle``), of the K strongest
+   neighbours only when ``bearing_max_neighbours`` = K is set (:func:`agent.neighbours.attended`);
 4. judge the previous command with this odometry and update acquiescence
    (:mod:`agent.acquiescence`) and, in ``tether`` mode, the tether (:mod:`agent.tether`);
 5. pick the behaviour set and let its highest-priority active behaviour command
@@ -24,7 +25,7 @@ from agent.behaviour_sets import BS1, BS2, BehaviourSets, Inputs, choose_set
 from agent.behaviours import STOP, Neighbour
 from agent.behaviours.random_walk import wrap
 from agent.motion import to_velocity
-from agent.neighbours import NeighbourTable
+from agent.neighbours import NeighbourTable, attended
 from agent.tether import Tether
 from common.messages import Command, Observation, Telemetry
 from common.scenario import ControllerConfig
@@ -74,9 +75,11 @@ class Controller:
         self._heading = wrap(self._heading + dtheta)
         self._tick, self._t = obs.tick, obs.t
         smoothed = self._neighbours.update(obs.tick, obs.rssi)
-        self._estimates = self._bearings.update(obs, smoothed.keys())
+        # the K strongest only, with bearing_max_neighbours = K (None: all, the same object)
+        tracked = attended(smoothed, self.config.bearing_max_neighbours)
+        self._estimates = self._bearings.update(obs, tracked.keys())
         neighbours = [
-            Neighbour(nid, s, self._estimates.get(nid, 0.0)) for nid, s in smoothed.items()
+            Neighbour(nid, s, self._estimates.get(nid, 0.0)) for nid, s in tracked.items()
         ]
 
         acq = self._acquiescence

@@ -16,8 +16,15 @@ comply with the condition" (DESIGN section 7):
 - ``filter-then-closest`` (literal): of the neighbours that satisfy the condition, the c
   strongest.
 
+Attention (``bearing_max_neighbours`` = K, off by default): in a crowd the robot attends to
+its K strongest neighbours only (:func:`attended`): only they get a bearing estimate and enter
+the force sums, so the agent's work per tick stops growing with the crowd. With
+``closest-then-filter`` and K >= c this changes nothing the force sums use (they take the c
+strongest anyway; random-walk's "too close" looks at the strongest); acquiescence and the
+tether still count every neighbour heard.
+
 Reads: ``Observation.tick``, ``Observation.rssi``. Parameters: ``rssi_smoothing``,
-``neighbour_timeout_ticks``, ``c``, ``closest_rule``.
+``neighbour_timeout_ticks``, ``c``, ``closest_rule``, ``bearing_max_neighbours``.
 """
 
 from __future__ import annotations
@@ -43,16 +50,17 @@ class NeighbourTable:
 
     def update(self, tick: int, rssi: Mapping[int, float]) -> dict[int, float]:
         """Fold in one tick of readings; return the smoothed RSSI of every current neighbour."""
+        smoothed, last_heard, alpha = self._smoothed, self._last_heard, self._alpha
         for nid, value in rssi.items():
-            previous = self._smoothed.get(nid)
-            self._smoothed[nid] = (
-                value if previous is None else previous + self._alpha * (value - previous)
-            )
-            self._last_heard[nid] = tick
-        for nid in [n for n, last in self._last_heard.items() if tick - last > self._timeout]:
-            del self._smoothed[nid]
-            del self._last_heard[nid]
-        return dict(self._smoothed)
+            previous = smoothed.get(nid)
+            smoothed[nid] = value if previous is None else previous + alpha * (value - previous)
+            last_heard[nid] = tick
+        # everyone was heard this tick (the usual case): nobody can have timed out, skip the scan
+        if len(last_heard) > len(rssi):
+            for nid in [n for n, last in last_heard.items() if tick - last > self._timeout]:
+                del smoothed[nid]
+                del last_heard[nid]
+        return dict(smoothed)
 
     @property
     def smoothed(self) -> dict[int, float]:
@@ -60,6 +68,15 @@ class NeighbourTable:
 
     def __len__(self) -> int:
         return len(self._smoothed)
+
+
+def attended(smoothed: Mapping[int, float], k: int | None) -> Mapping[int, float]:
+    """The k strongest of ``smoothed`` (ties: lower id), in its order; all of it if k is None."""
+    if k is None or len(smoothed) <= k:
+        return smoothed
+    # plain tuples sort in C: faster than heapq.nsmallest with a key function, same order
+    keep = {n for _, n in sorted([(-s, n) for n, s in smoothed.items()])[:k]}
+    return {n: s for n, s in smoothed.items() if n in keep}
 
 
 def strongest(neighbours: Iterable[Neighbour], c: int) -> list[Neighbour]:

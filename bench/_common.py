@@ -3,11 +3,17 @@
 from __future__ import annotations
 
 import json
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+
+# The benches measure the source tree they sit in, installed or not (a fresh clone).
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
 
 
 def time_calls(fn: Callable[[], object], repeats: int, warmup: int = 20) -> np.ndarray:

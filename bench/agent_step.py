@@ -4,6 +4,8 @@
 
 Writes at least {"pf_20_neighbours_us", "oracle_20_neighbours_us"} (medians, microseconds).
 The observations are those of a robot driving and turning among k neighbours at 5-15 m.
+The "K = 12" rows cap the attended neighbours (``controller.bearing_max_neighbours``, as
+bench/lockstep.py does for N >= 50): 99 neighbours is a robot in a bunched crowd of 100.
 """
 
 from __future__ import annotations
@@ -19,7 +21,8 @@ from agent.controller import Controller
 from common import scenario as scen
 from common.messages import Observation
 
-NEIGHBOURS = (1, 5, 20, 50)
+NEIGHBOURS = (1, 5, 20, 50, 99)
+CAPPED = ((99, 12),)  # (neighbours, K)
 
 
 def observations(k: int, n: int, seed: int = 0) -> list[Observation]:
@@ -38,8 +41,9 @@ def observations(k: int, n: int, seed: int = 0) -> list[Observation]:
     return out
 
 
-def bench(bearing: str, k: int, repeats: int) -> np.ndarray:
-    sc = scen.load("office").with_overrides(**{"controller.bearing": bearing})
+def bench(bearing: str, k: int, repeats: int, cap: int | None = None) -> np.ndarray:
+    overrides = {"controller.bearing": bearing, "controller.bearing_max_neighbours": cap}
+    sc = scen.load("office").with_overrides(**overrides)
     ctl = Controller(sc.controller, 999, 1, sc.dt_s)
     obs = observations(k, repeats + 50)
     it = iter(obs)
@@ -55,12 +59,15 @@ def main() -> None:
     args = ap.parse_args()
     rows, figures = [], {}
     for bearing in ("pf", "oracle"):
-        for k in NEIGHBOURS:
-            t = bench(bearing, k, args.repeats) * 1e6
+        cases = [(k, None) for k in NEIGHBOURS] + list(CAPPED)
+        for k, cap in cases:
+            t = bench(bearing, k, args.repeats, cap) * 1e6
             med, p90 = float(np.median(t)), float(np.percentile(t, 90))
-            rows.append((f"{bearing}, {k} neighbours", med, p90))
-            figures[f"{bearing}_{k}_neighbours_us"] = round(med, 2)
-            figures[f"{bearing}_{k}_neighbours_p90_us"] = round(p90, 2)
+            suffix = "" if cap is None else f", K = {cap}"
+            key = f"{bearing}_{k}_neighbours" + ("" if cap is None else f"_k{cap}")
+            rows.append((f"{bearing}, {k} neighbours{suffix}", med, p90))
+            figures[f"{key}_us"] = round(med, 2)
+            figures[f"{key}_p90_us"] = round(p90, 2)
     report("agent step (Controller.step), one robot", rows, "us", figures, args.json)
 
 

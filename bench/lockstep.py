@@ -6,14 +6,24 @@ over zenoh (one OS process per robot) and once with ``--transport inproc`` (one 
 samples the PSS of the launcher and all its
 descendants with psutil while it runs, then reads ``result.json``.
 
+For N >= 50 the agents attend to their K = 12 strongest neighbours only
+(``controller.bearing_max_neighbours``, 3 x the open scenario's c = 4; off by default in the
+scenarios): the robots are still bunched at the spawn in these short runs, so without the cap
+every agent estimates ~N - 1 bearings a tick. ``--cap none`` turns it off, ``--cap K`` sets it
+for every N. ``--no-spawner`` starts each agent as a fresh interpreter (RELAYSWARM_SPAWNER=0),
+as before the pre-loaded spawner. The runs use the source tree this file is in (PYTHONPATH),
+so a fresh clone needs no ``pip install -e``.
+
     python bench/lockstep.py                       # N = 20 50 100, 60 simulated seconds
     python bench/lockstep.py --robots 20 --json /tmp/lockstep.json
+    python bench/lockstep.py --robots 100 --cap none --no-spawner   # the old configuration
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -25,24 +35,63 @@ import psutil
 
 MIB = 1024 * 1024
 OFFICE_SPAWN_FITS = 36  # the office map's 16 m^2 spawn holds 36 robots 0.6 m apart
-OPEN_MAP = Path(__file__).resolve().parents[1] / "relayswarm" / "maps" / "open.geojson"
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # for common.scenario, installed or not (a fresh clone)
+    sys.path.insert(0, str(ROOT))
+OPEN_MAP = ROOT / "relayswarm" / "maps" / "open.geojson"
+SCENARIOS = ROOT / "relayswarm" / "scenarios"
+CAP_FROM_N = 50  # N at and above which the default run caps the attended neighbours
+DEFAULT_CAP = 12
 
 
-def scenario_args(robots: int, out: Path) -> tuple[str, list[str]]:
+def tree_env(spawner: bool = True) -> dict[str, str]:
+    """The environment for a `relayswarm` subprocess: this source tree first on the path."""
+    path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
+    return os.environ | {"PYTHONPATH": path, "RELAYSWARM_SPAWNER": "1" if spawner else "0"}
+
+
+def scenario_args(
+    robots: int, out: Path, cap: int | None = None, bearing: str | None = None
+) -> tuple[str, list[str]]:
     """The office for N that fit its spawn; above that the open map with a widened spawn.
 
     The widened map is a temporary copy of the built-in open map whose spawn radius grows
-    with sqrt(N) (1 m spacing); nothing in the tree is changed.
+    with sqrt(N) (1 m spacing); nothing in the tree is changed. ``cap``: a temporary copy of
+    the scenario with ``controller.bearing_max_neighbours = cap``; ``bearing`` overrides the
+    scenario's bearing mode.
     """
-    if robots <= OFFICE_SPAWN_FITS:
-        return "office", ["--scenario", "office"]
+    name = "office" if robots <= OFFICE_SPAWN_FITS else "open"
+    label = "office" if name == "office" else "open-wide"
+    args = ["--scenario", name]
+    if cap is not None:
+        from common.scenario import load
+
+        path = out / f"{name}_cap{cap}.toml"
+        # [controller] is the last table of both built-in scenarios: the key lands in it
+        text = (SCENARIOS / f"{name}.toml").read_text()
+        path.write_text(text.rstrip("\n") + f"\nbearing_max_neighbours = {cap}\n")
+        assert load(str(path)).controller.bearing_max_neighbours == cap
+        args = ["--scenario", str(path)]
+        label += f" K={cap}"
+    if bearing is not None:
+        args += ["--bearing", bearing]
+        label += f" {bearing}"
+    if name == "office":
+        return label, args
     geo = json.loads(OPEN_MAP.read_text())
     for feature in geo["features"]:
         if feature["properties"].get("kind") == "spawn":
             feature["properties"]["radius"] = max(3.5, 0.8 * robots**0.5 + 1.5)
     path = out / "open_wide.geojson"
     path.write_text(json.dumps(geo))
-    return "open-wide", ["--scenario", "open", "--map", str(path)]
+    return label, [*args, "--map", str(path)]
+
+
+def cap_for(robots: int, cap: str) -> int | None:
+    """``--cap`` as a number for this N: "auto" = DEFAULT_CAP from CAP_FROM_N robots on."""
+    if cap == "auto":
+        return DEFAULT_CAP if robots >= CAP_FROM_N else None
+    return None if cap == "none" else int(cap)
 
 
 def _tree(root: psutil.Process) -> list[psutil.Process]:
@@ -72,10 +121,18 @@ def _kill_tree(root: psutil.Process) -> None:
     psutil.wait_procs(procs, timeout=10)
 
 
-def run_once(transport: str, robots: int, max_time: float, timeout: float) -> dict:
+def run_once(
+    transport: str,
+    robots: int,
+    max_time: float,
+    timeout: float,
+    cap: int | None = None,
+    bearing: str | None = None,
+    spawner: bool = True,
+) -> dict:
     """One run; returns its figures (or an ``error`` entry) and the sampled memory."""
     out = Path(tempfile.mkdtemp(prefix=f"lockstep_{transport}_{robots}_"))
-    scenario, scen_args = scenario_args(robots, out)
+    scenario, scen_args = scenario_args(robots, out, cap, bearing)
     cmd = [
         sys.executable,
         "-m",
@@ -93,7 +150,14 @@ def run_once(transport: str, robots: int, max_time: float, timeout: float) -> di
     ]
     log = (out / "launcher.log").open("wb")
     t0 = time.perf_counter()
-    popen = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    popen = subprocess.Popen(
+        cmd,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        env=tree_env(spawner),
+        cwd=ROOT,
+    )
     root = psutil.Process(popen.pid)
     peak_total = 0
     per_pid: dict[int, list[int]] = {}
@@ -160,6 +224,13 @@ def main() -> None:
     parser.add_argument("--max-time", type=float, default=60.0, help="simulated seconds")
     parser.add_argument("--timeout", type=float, default=900.0, help="wall seconds per run")
     parser.add_argument("--transports", nargs="+", default=["zenoh", "inproc"])
+    parser.add_argument(
+        "--cap",
+        default="auto",
+        help=f"bearing_max_neighbours: auto (K = {DEFAULT_CAP} from N = {CAP_FROM_N}), none, K",
+    )
+    parser.add_argument("--bearing", choices=["pf", "oracle"], default=None)
+    parser.add_argument("--no-spawner", action="store_true", help="a fresh interpreter per agent")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
 
@@ -168,7 +239,15 @@ def main() -> None:
     for robots in args.robots:
         for transport in args.transports:
             print(f"running {transport} N={robots} ...", flush=True)
-            fig = run_once(transport, robots, args.max_time, args.timeout)
+            fig = run_once(
+                transport,
+                robots,
+                args.max_time,
+                args.timeout,
+                cap_for(robots, args.cap),
+                args.bearing,
+                not args.no_spawner,
+            )
             rows.append(fig)
             key = f"{transport}_{robots}"
             if "error" in fig:
@@ -190,21 +269,22 @@ def main() -> None:
         if isinstance(z, float) and isinstance(i, float) and z > 0:
             figures[f"inproc_over_zenoh_{robots}"] = round(i / z, 2)
 
-    print(f"lockstep runs, {args.max_time:g} simulated s (dt = 0.2 s)")
+    spawner = "off (a fresh interpreter per agent)" if args.no_spawner else "on"
+    print(f"lockstep runs, {args.max_time:g} simulated s (dt = 0.2 s); agent spawner {spawner}")
     head = (
-        f"{'transport':<10}{'scenario':<10}{'N':>5}{'ticks':>7}{'ticks/s':>10}{'start-up s':>12}"
+        f"{'transport':<10}{'scenario':<20}{'N':>5}{'ticks':>7}{'ticks/s':>10}{'start-up s':>12}"
         f"{'procs':>7}{'pids':>6}{'peak PSS MiB':>14}{'agent PSS MiB':>15}"
     )
     print(head)
     for fig in rows:
         if "error" in fig:
             print(
-                f"{fig['transport']:<10}{fig['scenario']:<10}{fig['robots']:>5}"
+                f"{fig['transport']:<10}{fig['scenario']:<20}{fig['robots']:>5}"
                 f"  FAILED: {fig['error']}"
             )
             continue
         print(
-            f"{fig['transport']:<10}{fig['scenario']:<10}{fig['robots']:>5}{fig['ticks']:>7}"
+            f"{fig['transport']:<10}{fig['scenario']:<20}{fig['robots']:>5}{fig['ticks']:>7}"
             f"{fig['ticks_per_s']:>10.1f}{fig['startup_s']:>12.2f}{fig['processes']:>7}"
             f"{fig['sampled_pids']:>6}{fig['pss_mib']:>14.1f}"
             f"{_cell(fig['agent_pss_mib'], '.1f'):>15}"

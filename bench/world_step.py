@@ -1,6 +1,6 @@
 """World step time: observations() + step() for N robots, office and open space (DESIGN section 8).
 
-    python bench/world_step.py [--json F] [--ticks T]
+    python bench/world_step.py [--json F] [--ticks T] [--cases KIND:N ...]
 
 Writes at least {"office_20_ms", "open_1000_ms"} (medians, milliseconds). Open space keeps a
 fixed density (robots uniform in a disc of radius 25 * sqrt(N) m: about 15 neighbours each
@@ -74,9 +74,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", type=Path)
     ap.add_argument("--ticks", type=int, default=200)
+    ap.add_argument("--cases", nargs="+", default=None, help="e.g. office:100 open:1000")
     args = ap.parse_args()
+    cases = CASES
+    if args.cases:
+        cases = tuple((k, int(n)) for k, _, n in (c.partition(":") for c in args.cases))
     rows, figures = [], {}
-    for kind, n in CASES:
+    for kind, n in cases:
         ticks = args.ticks if n <= 100 else max(20, args.ticks // 5)
         t = bench(kind, n, ticks) * 1e3
         med, p90 = float(np.median(t)), float(np.percentile(t, 90))

@@ -4,10 +4,19 @@ The launcher validates everything first (a bad option never starts a process), s
 world, waits for it to listen, starts N agents that each open their own zenoh session after
 they start, shows progress from the world-state stream, and collects result.json. Every
 child is stopped on every way out.
+
+The agents are forked by a pre-loaded spawner (:mod:`relayswarm.spawner`, started alongside
+the world so that its imports overlap the world's start-up, and gone once the agents are up):
+each is still its own OS process running the agent program and a child of the launcher, but
+it skips the ~0.4 s of interpreter start and imports a fresh process costs, which is what
+made 100 robots take ~45 s to reach tick 0 on 2 cores. ``RELAYSWARM_SPAWNER=0`` (or a system
+where the launcher cannot adopt them: not Linux) starts each agent as a fresh
+``python -m relayswarm agent`` instead.
 """
 
 from __future__ import annotations
 
+import os
 import queue
 import sys
 import time
@@ -26,6 +35,12 @@ from relayswarm.report import status_line
 from relayswarm.runconfig import RunOptions
 
 LAUNCHED_AT_ENV = "RELAYSWARM_LAUNCHED_AT"
+SPAWNER_ENV = "RELAYSWARM_SPAWNER"  # "0": one fresh interpreter per agent, no spawner
+
+
+def use_spawner() -> bool:
+    """Fork agents from the pre-loaded spawner unless turned off or unsupported here."""
+    return os.environ.get(SPAWNER_ENV, "1") != "0" and sys.platform.startswith("linux")
 
 
 class RunFailed(RuntimeError):
@@ -127,14 +142,21 @@ def run_zenoh(
             str(out_dir),
         ]
         world = group.spawn("world", None, args, env={LAUNCHED_AT_ENV: repr(launched_at)})
+        if use_spawner():
+            group.start_spawner()  # loads while the world starts
         session = _open_client(observer, world.proc, world.log)
         _wait_world_token(session, run_id, world.proc, world.log)
-        for rid in range(1, scenario.robots + 1):
-            group.spawn(
-                "agent",
-                rid,
-                ["agent", "--run-id", run_id, *agent_net, "--robot-id", str(rid)],
-            )
+        from relayswarm.spawner import SpawnerFailed
+
+        jobs = [
+            (rid, ["agent", "--run-id", run_id, *agent_net, "--robot-id", str(rid)])
+            for rid in range(1, scenario.robots + 1)
+        ]
+        try:
+            group.spawn_agents(jobs)
+        except SpawnerFailed as err:
+            raise RunFailed(str(err)) from None
+        group.close_spawner()  # the agents are ours: it has nothing left to do
         states: queue.SimpleQueue[bytes] = queue.SimpleQueue()
         sub = session.declare_subscriber(
             keys.world_state(run_id), lambda s: states.put(s.payload.to_bytes())

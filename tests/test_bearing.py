@@ -19,6 +19,8 @@ from agent.bearing import (
     make_estimator,
     systematic_resample_rows,
 )
+from agent.controller import Controller
+from agent.neighbours import NeighbourTable, attended
 from common.messages import Observation
 from common.radio import NominalRadio
 from common.scenario import ControllerConfig
@@ -170,3 +172,89 @@ def test_oracle_zero_noise_is_the_truth() -> None:
     oracle = OracleBearings(0.0, np.random.default_rng(0))
     obs = Observation(0, 0.0, (0.0, 0.0, 0.0), (), 2.0, False, {1: -50.0}, {1: 0.7})
     assert oracle.update(obs, [1]) == {1: pytest.approx(0.7)}
+
+
+# ------------------------------------------------------------ the cap: bearing_max_neighbours
+
+
+def _crowd(ticks: int, n: int, seed: int) -> list[Observation]:
+    """A robot among n neighbours whose distances drift, so the strongest K keep changing."""
+    rng = np.random.default_rng(seed)
+    base = rng.uniform(3.0, 15.0, n)
+    phase = rng.uniform(0.0, 2 * math.pi, n)
+    angle = rng.uniform(-math.pi, math.pi, n)
+    out = []
+    for k in range(ticks):
+        d = np.maximum(base + 4.0 * np.sin(0.05 * k + phase), 1.0)
+        heard = rng.random(n) > 0.1  # a few readings lost every tick
+        rssi = {
+            j: float(RADIO.rssi(d[j])) + float(rng.normal(0, 2.0)) for j in range(n) if heard[j]
+        }
+        truth = {j: float(angle[j]) for j in rssi}
+        odom = (0.05, 0.0, 0.02 * math.sin(0.1 * k))
+        out.append(Observation(k, k * DT, odom, (2.0,) * 16, 2.0, False, rssi, truth))
+    return out
+
+
+def _controller(**fields: object) -> Controller:
+    return Controller(ControllerConfig(**fields), 3, 1, DT)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("bearing", ["pf", "oracle"])
+def test_the_cap_bounds_the_filters_to_the_k_strongest(bearing: str) -> None:
+    k = 6
+    ctl = _controller(bearing=bearing, bearing_max_neighbours=k)
+    table = NeighbourTable(ctl.config.rssi_smoothing, ctl.config.neighbour_timeout_ticks)
+    changes, previous = 0, set()
+    for obs in _crowd(300, 40, seed=4):
+        ctl.step(obs)
+        smoothed = table.update(obs.tick, obs.rssi)
+        top = set(sorted(smoothed, key=lambda n: (-smoothed[n], n))[:k])
+        estimated = set(ctl.telemetry().bearings)
+        assert estimated <= top and len(estimated) <= k
+        if bearing == "pf":  # the filters themselves, not only what is reported
+            pf = ctl._bearings
+            assert isinstance(pf, ParticleBearings)
+            assert set(pf.ids) == estimated and pf.positions.shape[0] <= k
+        changes += estimated != previous
+        previous = estimated
+    assert changes > 5  # the crowd did reshuffle: filters were dropped and started
+
+
+def test_without_the_cap_every_neighbour_gets_a_filter() -> None:
+    ctl = _controller()
+    for obs in _crowd(50, 40, seed=4):
+        ctl.step(obs)
+    assert ctl.config.bearing_max_neighbours is None
+    assert len(ctl.telemetry().bearings) > 30
+
+
+def test_attended_without_a_cap_is_the_table_itself() -> None:
+    smoothed = {4: -60.0, 1: -50.0, 9: -70.0}
+    assert attended(smoothed, None) is smoothed  # the cap off is the old code path, unchanged
+    assert attended(smoothed, 3) is smoothed
+    assert attended(smoothed, 2) == {4: -60.0, 1: -50.0}
+    assert list(attended({5: -50.0, 2: -50.0, 7: -50.0}, 2)) == [5, 2]  # ties: lower ids
+
+
+@pytest.mark.parametrize("bearing", ["pf", "oracle"])
+def test_a_cap_that_never_binds_changes_nothing(bearing: str) -> None:
+    plain, capped = (
+        _controller(bearing=bearing),
+        _controller(bearing=bearing, bearing_max_neighbours=40),
+    )
+    for obs in _crowd(300, 40, seed=6):
+        assert plain.step(obs) == capped.step(obs)
+        assert plain.telemetry() == capped.telemetry()
+
+
+def test_a_cap_of_c_or_more_leaves_the_force_sums_alone() -> None:
+    # exact bearings (oracle, no noise): the c strongest are always among the K >= c attended,
+    # so aggregation and dispersion, and so every command, are the same as without the cap
+    plain = _controller(bearing="oracle", oracle_noise_deg=0.0, bs2=False)
+    capped = _controller(
+        bearing="oracle", oracle_noise_deg=0.0, bs2=False, bearing_max_neighbours=4
+    )
+    assert capped.config.c == 4
+    for obs in _crowd(300, 40, seed=8):
+        assert plain.step(obs) == capped.step(obs)
