@@ -20,7 +20,9 @@ import pytest
 import zenoh
 
 from agent.drivers.sim import ClaimError, SimDriver
+from common import keys
 from common import scenario as scen
+from common.messages import Claim, encode
 from common.zenoh_config import ZenohSettings, free_tcp_port
 from relayswarm.inproc import build_episode
 from tests.conftest import read_result, wait_for
@@ -80,6 +82,39 @@ class Swarm:
         if self.server is not None:
             self.server.close()
         self._router.close()
+
+
+def test_a_claim_the_world_answers_too_late_is_asked_again() -> None:
+    """A query nobody answered in time gets zenoh's own "Timeout" error reply: not a refusal.
+
+    A stand-in world on a real session holds the first claim query unanswered (as a world busy
+    starting up does) and answers the second: the agent must ask again and get its id.
+    """
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    world = zenoh.open(ZenohSettings(mode="peer", listen=(endpoint,)).to_config())
+    held: list[zenoh.Query] = []
+    sc = scen.load("office")
+    reply = encode(Claim(2, sc.seed, sc.dt_s, sc.controller.model_dump(mode="json")))
+
+    def serve(query: zenoh.Query) -> None:
+        if not held:
+            held.append(query)  # kept alive, never answered: the agent's get times out
+        else:
+            query.reply(query.key_expr, reply)
+
+    queryable = world.declare_queryable(keys.world_claim_robot("late", 2), serve)
+    driver = SimDriver(
+        ZenohSettings(mode="client", connect=(endpoint,)), "late", 2, claim_timeout_s=20.0
+    )
+    try:
+        driver.open()
+        assert driver.assignment is not None and driver.assignment.robot_id == 2
+        assert len(held) == 1  # the first query was the one left to time out
+    finally:
+        driver.close()
+        queryable.undeclare()
+        world.close()
+
 
 
 @pytest.fixture

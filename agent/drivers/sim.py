@@ -40,6 +40,9 @@ SENSOR_QUEUE = 64  # readings buffered; lockstep has one outstanding (plus re-se
 RECONNECT = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 
 
+ZENOH_TIMEOUT = "Timeout"  # the error reply zenoh itself gives a query nobody answered in time
+
+
 class ClaimError(RuntimeError):
     """The world refused or never answered this agent's claim."""
 
@@ -160,6 +163,9 @@ class SimDriver:
                         continue
                     return claim
                 message = reply.err.payload.to_string()
+                if message == ZENOH_TIMEOUT:  # zenoh's own reply: the world was busy, ask again
+                    last_error = "the world did not answer in time"
+                    continue
                 raise ClaimError(f"the world refused the claim: {message}")
             time.sleep(0.2)
         raise ClaimError(
