@@ -1,19 +1,32 @@
-"""`relayswarm experiment paper`: the paper's simulations (section 4) beside its numbers.
+"""`relayswarm experiment SUITE`: named sets of conditions, K seeds each, one runner.
 
-Conditions: obstacle-free space with c = 2, 3, 4, 5 (paper Fig. 4 and the min-connections
-figures) and the office with BS1 only and with BS2 (Fig. 6). Each runs for K seeds, J at a
-time, in-process by default (the same agent code; lockstep makes it equal to zenoh) or as
-real `relayswarm run` processes with ``--transport zenoh``. Bearings are the paper's assumption
-(``oracle``: known, plus noise); ``office BS2 pf`` repeats the office with the particle filter.
+Suites (:data:`SUITES`):
+
+- ``paper``: the paper's simulations (section 4) beside its numbers. Obstacle-free space with
+  c = 2, 3, 4, 5 (paper Fig. 4 and the min-connections figures) and the office with BS1 only
+  and with BS2 (Fig. 6). Bearings are the paper's assumption (``oracle``: known, plus noise);
+  ``office BS2 pf`` repeats the office with the particle filter.
+- ``ablations`` (issue 3): (a) the two readings of "the c closest neighbours that comply" in
+  open space, c = 2..5; (b) pf vs oracle bearings, with the filter's bearing error; (c) radio
+  shadowing and wall attenuation; (d) the random-walk and acquiescence thresholds. (b)-(d) in
+  the office with BS2 and its default (pf) settings.
+- ``buildings``: 20 robots with BS2 on the other shipped floor plans, office settings.
+- ``beyond``: the office and the buildings, the paper's exploration vs ``tether``.
+
+Each condition runs for K seeds, J at a time, in-process by default (the same agent code;
+lockstep makes it equal to zenoh) or as real `relayswarm run` processes with
+``--transport zenoh``. A condition belongs to the tables named by its ``groups`` (one table per
+ablation); the paper suite has none and keeps its single table against the paper.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,23 +45,36 @@ class Condition:
     paper: dict[str, tuple[float, float | None]] = field(
         default_factory=dict
     )  # metric -> (mean, std)
-
-
-def _open(c: int, coverage: float, min_deg: tuple[float, float]) -> Condition:
-    return Condition(
-        f"open c={c}",
-        "open",
-        {"controller.c": c, "controller.bearing": "oracle"},
-        {"coverage_m2": (coverage, None), "min_degree": min_deg},
-    )
+    groups: tuple[str, ...] = ()  # the tables (ablations) this condition is a row of
+    bearing_error: bool = False  # sample the bearing estimates against the truth (inproc only)
 
 
 PAPER_C2 = 204_846.75
+PAPER_OPEN = {  # c -> (coverage m², min connections mean, std); c = 3 "quite similar" to c = 2
+    2: (PAPER_C2, 1.8, 0.41),
+    3: (PAPER_C2, 2.18, 0.82),
+    4: (PAPER_C2 * (1 - 0.058), 2.68, 0.55),
+    5: (PAPER_C2 * (1 - 0.19), 2.98, 0.77),
+}
+
+
+def _open(c: int, suffix: str = "", **overrides: Any) -> Condition:
+    """Open space with the paper's figures for this c; extra keyword overrides name a variant."""
+    coverage, mean, std = PAPER_OPEN[c]
+    return Condition(
+        f"open c={c}{suffix}",
+        "open",
+        {"controller.c": c, "controller.bearing": "oracle"}
+        | {k.replace("__", "."): v for k, v in overrides.items()},
+        {"coverage_m2": (coverage, None), "min_degree": (mean, std)},
+    )
+
+
 CONDITIONS = (
-    _open(2, PAPER_C2, (1.8, 0.41)),
-    _open(3, PAPER_C2, (2.18, 0.82)),  # "quite similar" to c = 2
-    _open(4, PAPER_C2 * (1 - 0.058), (2.68, 0.55)),
-    _open(5, PAPER_C2 * (1 - 0.19), (2.98, 0.77)),
+    _open(2),
+    _open(3),
+    _open(4),
+    _open(5),
     Condition(
         "office BS1",
         "office",
@@ -70,6 +96,124 @@ CONDITIONS = (
     ),
 )
 
+PAPER_OFFICE_BS2 = {"coverage_m2": (2932.0, 63.0), "coverage_fraction": (0.9773, 0.021)}
+
+RULE = "closest rule (open space, oracle bearings)"
+BEARINGS = "bearings: pf vs oracle"
+RADIO = "radio: shadowing and walls (office, BS2, pf)"
+THRESHOLDS = "thresholds (office, BS2, pf)"
+OFFICE_DEFAULT = Condition(  # the `run` default: rows of (b), (c) and (d)
+    "office BS2 pf (default)",
+    "office",
+    {},
+    PAPER_OFFICE_BS2,
+    groups=(BEARINGS, RADIO, THRESHOLDS),
+    bearing_error=True,
+)
+
+
+def _office(name: str, group: str, **overrides: Any) -> Condition:
+    """A variant of the default office run (keyword ``controller__c`` means ``controller.c``)."""
+    return Condition(
+        f"office {name}",
+        "office",
+        {k.replace("__", "."): v for k, v in overrides.items()},
+        PAPER_OFFICE_BS2,
+        groups=(group,),
+    )
+
+
+def _rule(c: int, rule: str) -> Condition:
+    """Ablation (a); its c = 2 closest-then-filter run is also (b)'s open-space oracle row."""
+    cond = _open(c, f" {rule}", controller__closest_rule=rule)
+    oracle_row = (c, rule) == (2, "closest-then-filter")
+    return Condition(
+        cond.name,
+        cond.scenario,
+        cond.overrides,
+        cond.paper,
+        groups=(RULE, BEARINGS) if oracle_row else (RULE,),
+        bearing_error=oracle_row,
+    )
+
+
+ABLATIONS = (
+    *(
+        _rule(c, rule)
+        for rule in ("closest-then-filter", "filter-then-closest")
+        for c in (2, 3, 4, 5)
+    ),
+    Condition(
+        "open c=2 pf",
+        "open",
+        {"controller.c": 2, "controller.bearing": "pf"},
+        groups=(BEARINGS,),
+        bearing_error=True,
+    ),
+    OFFICE_DEFAULT,
+    Condition(
+        "office BS2 oracle",
+        "office",
+        {"controller.bearing": "oracle"},
+        PAPER_OFFICE_BS2,
+        groups=(BEARINGS,),
+        bearing_error=True,
+    ),
+    *(
+        _office(f"shadowing {sigma:g} dB", RADIO, radio__shadowing_sigma_db=sigma)
+        for sigma in (0.0, 4.0, 8.0)
+    ),
+    _office("walls 0 dB", RADIO, radio__wall_attenuation_db=0.0),
+    _office("random walk 1.6 m", THRESHOLDS, controller__random_walk_m=1.6),
+    _office("random walk 3.2 m", THRESHOLDS, controller__random_walk_m=3.2),
+    _office("acquiescence threshold 10 s", THRESHOLDS, controller__acquiescence_threshold=10.0),
+    _office("acquiescence threshold 40 s", THRESHOLDS, controller__acquiescence_threshold=40.0),
+    _office("acquiescence decay 0.125 /s", THRESHOLDS, controller__acquiescence_decay_per_s=0.125),
+    _office("acquiescence decay 0.5 /s", THRESHOLDS, controller__acquiescence_decay_per_s=0.5),
+)
+
+BUILDING_MAPS = ("corridor", "twocorridor", "lshape")
+BUILDINGS_GROUP = "other buildings (20 robots, BS2, pf, office settings)"
+BUILDINGS = tuple(Condition(m, m, {}, groups=(BUILDINGS_GROUP,)) for m in BUILDING_MAPS)
+
+TETHER = {"controller.exploration": "tether"}
+BEYOND = tuple(
+    Condition(f"{m} {label}", m, over, PAPER_OFFICE_BS2 if m == "office" else {}, groups=(m,))
+    for m in ("office", *BUILDING_MAPS)
+    for label, over in (("paper", {}), ("tether", TETHER))
+)
+
+SUITES: dict[str, tuple[Condition, ...]] = {
+    "paper": CONDITIONS,
+    "ablations": ABLATIONS,
+    "buildings": BUILDINGS,
+    "beyond": BEYOND,
+}
+
+
+def select(conditions: Iterable[Condition], only: Iterable[str] = ()) -> tuple[Condition, ...]:
+    """The conditions whose name contains one of ``only`` (all of them when it is empty)."""
+    wanted = tuple(only)
+    conds = tuple(conditions)
+    picked = tuple(c for c in conds if not wanted or any(w in c.name for w in wanted))
+    if not picked:
+        raise ValueError(
+            f"--only {', '.join(wanted)}: no condition matches; there are "
+            + ", ".join(repr(c.name) for c in conds)
+        )
+    return picked
+
+
+def scenario_ref(name: str) -> str:
+    """A built-in scenario name, or the path of a scenario file shipped in relayswarm/scenarios."""
+    from common.scenario import BUILTIN_SCENARIOS
+
+    if name in BUILTIN_SCENARIOS or name.endswith(".toml"):
+        return name
+    shipped = Path(__file__).parent / "scenarios" / f"{name}.toml"
+    return str(shipped) if shipped.is_file() else name
+
+
 METRICS = (
     "coverage_m2",
     "coverage_ratio",
@@ -83,8 +227,80 @@ METRICS = (
 )
 
 
+OPTIONAL_METRICS = (  # only in the rows of the conditions that measure them
+    "bearing_error_median_deg",
+    "bearing_error_p90_deg",
+    "connected_coverage_m2",  # grouped suites: the area the base can actually reach
+    "connected_coverage_fraction",
+)
+FLAGS = {"controller.c", "controller.bearing", "controller.bs2"}  # what `run` takes as options
+
+
 def _slug(name: str) -> str:
-    return name.replace(" ", "_").replace("=", "")
+    return re.sub(r"[^A-Za-z0-9_.-]", "", name.replace(" ", "_").replace("=", ""))
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return json.dumps(str(v))  # a JSON string is a TOML basic string
+
+
+def scenario_toml(data: dict[str, Any]) -> str:
+    """A scenario's model_dump as TOML (scalars, lists, one level of tables): for child runs.
+
+    TOML has no null: a None is left out, so the field takes its default (which is None).
+    """
+    top = [
+        f"{k} = {_toml_value(v)}"
+        for k, v in data.items()
+        if v is not None and not isinstance(v, dict)
+    ]
+    tables = [
+        f"\n[{k}]\n"
+        + "\n".join(f"{kk} = {_toml_value(vv)}" for kk, vv in v.items() if vv is not None)
+        for k, v in data.items()
+        if isinstance(v, dict)
+    ]
+    return "\n".join(top) + "\n" + "\n".join(tables) + "\n"
+
+
+def _zenoh_args(cond: Condition, seed: int, max_time: float | None, out: Path) -> list[str]:
+    """`relayswarm run` arguments: the paper's options as flags, any other override in a file."""
+    scenario = scenario_ref(cond.scenario)
+    over = dict(cond.overrides)
+    if set(over) - FLAGS:
+        from common import scenario as scen
+
+        sc = scen.load(scenario).with_overrides(**over)
+        scenario = str(out / "scenario.toml")
+        Path(scenario).write_text(scenario_toml(sc.model_dump()))
+        over = {}
+    args = [
+        sys.executable,
+        "-m",
+        "relayswarm",
+        "run",
+        "--scenario",
+        scenario,
+        "--seed",
+        str(seed),
+        "--out",
+        str(out),
+    ]
+    if "controller.c" in over:
+        args += ["--c", str(over["controller.c"])]
+    if "controller.bearing" in over:
+        args += ["--bearing", str(over["controller.bearing"])]
+    if "controller.bs2" in over:
+        args.append("--bs2" if over["controller.bs2"] else "--no-bs2")
+    if max_time is not None:
+        args += ["--max-time", str(max_time)]
+    return args
 
 
 def run_one(
@@ -92,45 +308,29 @@ def run_one(
 ) -> dict[str, Any]:
     """One run of one condition; writes its result.json and final.png under `out`."""
     out.mkdir(parents=True, exist_ok=True)
-    over = dict(cond.overrides) | {"seed": seed}
-    if max_time is not None:
-        over["max_time_s"] = max_time
     if transport == "zenoh":
-        args = [
-            sys.executable,
-            "-m",
-            "relayswarm",
-            "run",
-            "--scenario",
-            cond.scenario,
-            "--seed",
-            str(seed),
-            "--out",
-            str(out),
-        ]
-        if "controller.c" in over:
-            args += ["--c", str(over["controller.c"])]
-        if "controller.bearing" in over:
-            args += ["--bearing", str(over["controller.bearing"])]
-        if "controller.bs2" in over:
-            args.append("--bs2" if over["controller.bs2"] else "--no-bs2")
-        if max_time is not None:
-            args += ["--max-time", str(max_time)]
+        args = _zenoh_args(cond, seed, max_time, out)
         subprocess.run(args, check=True, capture_output=True, timeout=3600)
         return json.loads((out / "result.json").read_text())
     from common import scenario as scen
-    from relayswarm.inproc import build_episode, run_inproc
+    from relayswarm.inproc import BearingErrorSampler, build_episode, run_inproc
     from relayswarm.report import finish
     from worldserver.maps import load_map
 
-    sc = scen.load(cond.scenario).with_overrides(**over)
+    over = dict(cond.overrides) | {"seed": seed}
+    if max_time is not None:
+        over["max_time_s"] = max_time
+    sc = scen.load(scenario_ref(cond.scenario)).with_overrides(**over)
     episode = build_episode(sc, load_map(sc.map), [])
-    wall = run_inproc(episode)
-    return finish(
-        episode,
-        out,
-        {"transport": "inproc", "startup_s": 0.0, "wall_time_s": round(wall, 3), "processes": []},
-    )
+    sampler = BearingErrorSampler() if cond.bearing_error else None
+    wall = run_inproc(episode, observer=sampler)
+    extra = {
+        "transport": "inproc",
+        "startup_s": 0.0,
+        "wall_time_s": round(wall, 3),
+        "processes": [],
+    }
+    return finish(episode, out, extra | (sampler.summary() if sampler else {}))
 
 
 def _job(args: tuple[Condition, int, float | None, str, Path]) -> tuple[str, int, dict[str, Any]]:
@@ -138,18 +338,29 @@ def _job(args: tuple[Condition, int, float | None, str, Path]) -> tuple[str, int
     return cond.name, seed, run_one(cond, seed, max_time, transport, out)
 
 
-def _row(result: dict[str, Any]) -> dict[str, Any]:
+def _row(result: dict[str, Any], grouped: bool = False) -> dict[str, Any]:
+    """The metrics of one run kept in results.json (grouped suites add connected coverage)."""
     row = {k: result.get(k) for k in METRICS}
     row["coverage_ratio"] = result["coverage_m2"] / result["initial_coverage_m2"]
     row["biconnected"] = result["biconnected"]
     row["all_connected"] = result["connected_to_base_fraction"] >= 1.0 - 1e-9
+    row |= {k: result[k] for k in OPTIONAL_METRICS if k in result}
+    if grouped:
+        row["connected_coverage_m2"] = result["connected_coverage_m2"]
+        fraction = result["coverage_fraction"]
+        row["connected_coverage_fraction"] = (
+            result["connected_coverage_m2"] / (result["coverage_m2"] / fraction)
+            if fraction
+            else None
+        )
     row["series"] = result["coverage_series"]
     return row
 
 
 def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Mean and std (over seeds) of every metric the runs carry, and the connected shares."""
     out: dict[str, Any] = {"runs": len(rows)}
-    for k in METRICS:
+    for k in (*METRICS, *OPTIONAL_METRICS):
         vals = np.array([r[k] for r in rows if r.get(k) is not None], dtype=float)
         if len(vals):
             out[k] = {
@@ -161,6 +372,26 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _run_key(cond: Condition, max_time: float | None) -> dict[str, Any]:
+    """What makes a finished run reusable by --resume: the same condition and time limit."""
+    return {
+        "scenario": cond.scenario,
+        "overrides": cond.overrides,
+        "bearing_error": cond.bearing_error,
+        "max_time_s": max_time,
+    }
+
+
+def _finished(run_dir: Path, key: dict[str, Any]) -> dict[str, Any] | None:
+    """The result of a run already in ``run_dir`` for this key, if there is one."""
+    try:
+        if json.loads((run_dir / "condition.json").read_text()) != key:
+            return None
+        return json.loads((run_dir / "result.json").read_text())
+    except (OSError, ValueError):
+        return None
+
+
 def run_experiment(
     runs: int,
     jobs: int,
@@ -169,27 +400,64 @@ def run_experiment(
     max_time: float | None,
     conditions: tuple[Condition, ...] = CONDITIONS,
     progress: Callable[[str], None] | None = None,
+    resume: bool = False,
+    tabulate: tuple[Condition, ...] = (),
 ) -> dict[str, Any]:
-    tasks = [
-        (c, seed, max_time, transport, out / "runs" / _slug(c.name) / f"s{seed}")
-        for c in conditions
-        for seed in range(1, runs + 1)
-    ]
+    """Run every condition for seeds 1..runs; write results.json, results.md and the figures.
+
+    Runs go seed-major (every condition's seed 1 first), so an interrupted experiment has the
+    most conditions covered. With ``resume``, runs already finished in ``out`` for the same
+    condition and time limit are reused, and the conditions of ``tabulate`` enter the tables
+    with whatever finished runs of theirs ``out`` holds (a suite built up in several calls).
+    A run that fails is reported through ``progress`` and the others go on; the tables are
+    written from the runs that finished and then the failures are raised.
+    """
+    run_dir = {c.name: out / "runs" / _slug(c.name) for c in (*conditions, *tabulate)}
     results: dict[str, list[dict[str, Any]]] = {c.name: [] for c in conditions}
+    if resume:  # every finished run of the suite's conditions in `out`, whatever its seed
+        for c in {c.name: c for c in (*tabulate, *conditions)}.values():
+            found = [_finished(d, _run_key(c, max_time)) for d in run_dir[c.name].glob("s*")]
+            rows = [_row(r, bool(c.groups)) | {"seed": r["seed"]} for r in found if r]
+            if rows or c.name in results:
+                results[c.name] = rows
+    tasks = []
+    for seed in range(1, runs + 1):
+        for c in conditions:
+            if any(r["seed"] == seed for r in results[c.name]):
+                if progress:
+                    progress(f"{c.name} seed {seed}: reused the finished run in {out}")
+            else:
+                tasks.append((c, seed, max_time, transport, run_dir[c.name] / f"s{seed}"))
+    by_name = {c.name: c for c in (*conditions, *tabulate)}
+    order = dict.fromkeys(c.name for c in (*tabulate, *conditions))  # the suite's order
+    conditions = tuple(by_name[n] for n in order if n in results)
+    failed: list[str] = []
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futures = [pool.submit(_job, t) for t in tasks]
+        futures = {pool.submit(_job, t): t for t in tasks}
         for fut in as_completed(futures):
-            name, seed, result = fut.result()
-            row = _row(result) | {"seed": seed}
+            cond, seed = futures[fut][:2]
+            try:
+                name, seed, result = fut.result()
+            except Exception as err:  # one broken run must not lose the hours spent on the rest
+                failed.append(f"{cond.name} seed {seed}: {type(err).__name__}: {err}")
+                if progress:
+                    progress(f"FAILED {failed[-1]}")
+                continue
+            (futures[fut][4] / "condition.json").write_text(
+                json.dumps(_run_key(cond, max_time)) + "\n"
+            )
+            row = _row(result, bool(cond.groups)) | {"seed": seed}
             results[name].append(row)
             if progress:
                 progress(
                     f"{name} seed {seed}: coverage {result['coverage_m2']:,.0f} m², "
-                    f"connected {100 * result['connected_to_base_fraction']:.0f} %"
+                    f"connected {100 * result['connected_to_base_fraction']:.0f} % "
+                    f"(sim {result['sim_time_s']:,.0f} s, wall {result['wall_time_s']:.0f} s)"
                 )
     for rows in results.values():
         rows.sort(key=lambda r: r["seed"])
-    summary = {c.name: summarise(results[c.name]) for c in conditions}
+    done = tuple(c for c in conditions if results[c.name])
+    summary = {c.name: summarise(results[c.name]) for c in done}
     doc = {
         "runs_per_condition": runs,
         "transport": transport,
@@ -202,13 +470,19 @@ def run_experiment(
                 "summary": summary[c.name],
                 "runs": results[c.name],
             }
-            for c in conditions
+            | ({"groups": list(c.groups)} if c.groups else {})
+            for c in done
         },
     }
+    if failed:
+        doc["failed_runs"] = failed
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(doc, indent=1) + "\n")
-    (out / "results.md").write_text(results_markdown(doc))
-    figures(doc, out)
+    if done:
+        (out / "results.md").write_text(results_markdown(doc))
+        figures(doc, out)
+    if failed:
+        raise RuntimeError(f"{len(failed)} run(s) failed: " + "; ".join(failed))
     return doc
 
 
@@ -216,15 +490,40 @@ def _fmt(mean: float, std: float | None, digits: int) -> str:
     return f"{mean:,.{digits}f}" + ("" if std is None else f" ± {std:,.{digits}f}")
 
 
+def _groups(doc: dict[str, Any]) -> dict[str, list[str]]:
+    """Table title -> condition names, in the order they first appear."""
+    out: dict[str, list[str]] = {}
+    for name, cond in doc["conditions"].items():
+        for g in cond.get("groups", ()):
+            out.setdefault(g, []).append(name)
+    return out
+
+
 def results_markdown(doc: dict[str, Any]) -> str:
+    """The paper suite: one table against the paper. Grouped suites: one table per group."""
+    counts = sorted({c["summary"]["runs"] for c in doc["conditions"].values()})
+    runs = f"{counts[0]}-{counts[-1]}" if len(counts) > 1 else counts[0]
     lines = [
-        f"Runs per condition: {doc['runs_per_condition']}; transport {doc['transport']}"
+        f"Runs per condition: {runs}; transport {doc['transport']}"
         + (f"; max time {doc['max_time_s']} s" if doc["max_time_s"] else ""),
         "",
+    ]
+    groups = _groups(doc)
+    if not groups:
+        lines += _paper_table(doc["conditions"])
+    for title, names in groups.items():
+        lines += [f"### {title}", "", *_group_table({n: doc["conditions"][n] for n in names}), ""]
+    for failure in doc.get("failed_runs", ()):
+        lines.append(f"FAILED: {failure}")
+    return "\n".join(lines).rstrip("\n") + "\n"
+
+
+def _paper_table(conditions: dict[str, Any]) -> list[str]:
+    lines = [
         "| condition | metric | relayswarm (mean ± std) | paper | ratio |",
         "|---|---|---|---|---|",
     ]
-    for name, cond in doc["conditions"].items():
+    for name, cond in conditions.items():
         s = cond["summary"]
         for metric, (pm, ps) in cond["paper"].items():
             ours = s.get(metric)
@@ -247,59 +546,198 @@ def results_markdown(doc: dict[str, Any]) -> str:
             f"| {name} | runs fully connected / biconnected | "
             f"{s['fraction_all_connected']:.0%} / {s['fraction_biconnected']:.0%} | | |"
         )
-    return "\n".join(lines) + "\n"
+    return lines
+
+
+def _group_table(conditions: dict[str, Any]) -> list[str]:
+    """One ablation: a row per condition, the paper's figure beside ours where it has one."""
+    summaries = [c["summary"] for c in conditions.values()]
+    bearings = any("bearing_error_median_deg" in s for s in summaries)
+    vs_paper = any("coverage_m2" in c["paper"] for c in conditions.values())
+    head = [
+        "condition",
+        "runs",
+        "coverage m²",
+        "coverage",
+        *(["vs paper"] if vs_paper else []),
+        "connected coverage",
+        "connected fraction",
+        "all connected",
+        "biconnected",
+        "min degree",
+        "deploy time (s)",
+        *(["bearing error median / p90 (°)"] if bearings else []),
+    ]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, cond in conditions.items():
+        s, paper, n = cond["summary"], cond["paper"], cond["summary"]["runs"]
+
+        def ms(metric: str, digits: int, scale: float = 1.0, s: dict[str, Any] = s) -> str:
+            if metric not in s:
+                return "-"
+            return _fmt(scale * s[metric]["mean"], scale * s[metric]["std"], digits)
+
+        if "coverage_fraction" in s:
+            cov = f"{ms('coverage_fraction', 1, 100.0)} %"
+            connected = f"{ms('connected_coverage_fraction', 1, 100.0)} %"
+        else:
+            cov = f"{ms('coverage_ratio', 2)} x initial"
+            connected = f"{ms('connected_coverage_m2', 0)} m²"
+        min_deg = ms("min_degree", 2)
+        if "min_degree" in paper:
+            min_deg += f" (paper {paper['min_degree'][0]:.2f})"
+        row = [name, str(n), ms("coverage_m2", 0), cov]
+        if vs_paper:
+            pm = paper.get("coverage_m2")
+            row.append(f"{s['coverage_m2']['mean'] / pm[0]:.2f}" if pm else "-")
+        row += [
+            connected,
+            ms("connected_to_base_fraction", 3),
+            f"{round(s['fraction_all_connected'] * n)}/{n}",
+            f"{round(s['fraction_biconnected'] * n)}/{n}",
+            min_deg,
+            ms("deploy_time_s", 0),
+        ]
+        if bearings:
+            med, p90 = s.get("bearing_error_median_deg"), s.get("bearing_error_p90_deg")
+            row.append(f"{med['mean']:.1f} / {p90['mean']:.1f}" if med and p90 else "-")
+        lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
+def _mean_series(
+    cond: dict[str, Any], pad: bool, fraction: bool, column: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean over seeds of a coverage_series column (1: coverage, 2: connected fraction) against
+    time: truncated to the shortest run, or each run held at its last value (a settled run
+    keeps its state); coverage in m², or with ``fraction`` as a share of the floor."""
+    series = [np.array(r["series"]) for r in cond["runs"]]
+    if fraction:
+        series = [
+            s * [1.0, 1.0 / (r["coverage_m2"] / r["coverage_fraction"]), 1.0]
+            for s, r in zip(series, cond["runs"], strict=True)
+        ]
+    n = max(len(s) for s in series) if pad else min(len(s) for s in series)
+    longest = max(series, key=len)
+    col = [
+        np.concatenate([s[:n, column], np.full(max(0, n - len(s)), s[-1, column])]) for s in series
+    ]
+    return longest[:n, 0], np.mean(col, axis=0)
+
+
+SMOOTH_S = 100  # samples (one per simulated second) in the connected-fraction running mean
 
 
 def figures(doc: dict[str, Any], out: Path) -> None:
-    """coverage over time per condition, min connections per c; final configurations are per run."""
+    """Coverage (and, for grouped suites, connected fraction) over time, one panel per table;
+    min connections / coverage per c. Final configurations are per run
+    (runs/CONDITION/sSEED/final.png)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), dpi=110)
-    for name, cond in doc["conditions"].items():
-        ax = axes[0] if name.startswith("open") else axes[1]
-        series = [np.array(r["series"]) for r in cond["runs"]]
-        n = min(len(s) for s in series)
-        t = series[0][:n, 0]
-        cov = np.mean([s[:n, 1] for s in series], axis=0)
-        ax.plot(t, cov, label=name)
-    for ax, title in zip(axes, ("obstacle-free", "office"), strict=True):
-        ax.set_xlabel("simulated time (s)")
-        ax.set_ylabel("coverage (m², mean over seeds)")
-        ax.set_title(f"coverage over time, {title}")
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "coverage_over_time.png")
-    plt.close(fig)
+    conds = doc["conditions"]
+    groups = _groups(doc)
+    if groups:
+        panels = groups
+    else:  # the paper suite: obstacle-free and office side by side
+        opens = [n for n in conds if n.startswith("open")]
+        panels = {"obstacle-free": opens, "office": [n for n in conds if n not in opens]}
+    panels = {t: names for t, names in panels.items() if names}
+    cols = min(2, len(panels))
+    rows = math.ceil(len(panels) / cols)
+    for column, filename in ((1, "coverage_over_time.png"), (2, "connected_over_time.png")):
+        if column == 2 and not groups:
+            break
+        fig, axes = plt.subplots(rows, cols, figsize=(6 * cols, 4.2 * rows), dpi=110, squeeze=False)
+        for ax, (title, names) in zip(axes.ravel(), panels.items(), strict=False):
+            fraction = bool(groups) and all(
+                r.get("coverage_fraction") for n in names for r in conds[n]["runs"]
+            )
+            for name in names:
+                t, y = _mean_series(conds[name], bool(groups), fraction, column)
+                if column == 2 and len(y) > SMOOTH_S:  # links come and go: show the trend
+                    y = np.convolve(y, np.ones(SMOOTH_S) / SMOOTH_S, mode="valid")
+                    t = t[SMOOTH_S - 1 :]
+                ax.plot(t, 100 * y if fraction or column == 2 else y, label=name)
+            ax.set_xlabel("simulated time (s)")
+            if column == 2:
+                ax.set_ylabel(f"routers connected to the base (%, {SMOOTH_S} s running mean)")
+            elif fraction:
+                ax.set_ylabel("coverage (% of floor, mean over seeds)")
+            else:
+                ax.set_ylabel("coverage (m², mean over seeds)")
+            if groups:
+                ax.set_title(title, fontsize=9)
+            else:
+                ax.set_title(f"coverage over time, {title}")
+            ax.legend(fontsize=7 if groups else 8)
+        for ax in axes.ravel()[len(panels) :]:
+            ax.set_visible(False)
+        fig.tight_layout()
+        fig.savefig(out / filename)
+        plt.close(fig)
 
-    opens = [(n, c) for n, c in doc["conditions"].items() if n.startswith("open")]
-    if opens:
-        fig, ax = plt.subplots(figsize=(5.5, 4), dpi=110)
-        cs = [int(n.split("=")[1]) for n, _ in opens]
-        ours = [c["summary"]["min_degree"] for _, c in opens]
-        paper = [c["paper"]["min_degree"] for _, c in opens]
+    if not groups:
+        opens = [n for n in conds if n.startswith("open")]
+        if opens:
+            fig, ax = plt.subplots(figsize=(5.5, 4), dpi=110)
+            _plot_vs_c(ax, {"relayswarm": opens}, conds, "min_degree", "o-")
+            ax.set_ylabel("minimum connections per robot")
+            ax.legend()
+            fig.tight_layout()
+            fig.savefig(out / "min_connections.png")
+            plt.close(fig)
+        return
+    for title, names in groups.items():
+        if not all("controller.c" in conds[n]["overrides"] for n in names) or len(names) < 2:
+            continue
+        series: dict[str, list[str]] = {}
+        for n in names:
+            series.setdefault(re.sub(r"\s*c=\d+", "", n), []).append(n)
+        fig, axes2 = plt.subplots(1, 2, figsize=(11, 4), dpi=110)
+        for ax, metric, label in (
+            (axes2[0], "coverage_m2", "coverage (m²)"),
+            (axes2[1], "min_degree", "minimum connections per robot"),
+        ):
+            _plot_vs_c(ax, series, conds, metric, "o-")
+            ax.set_ylabel(label)
+            ax.legend(fontsize=8)
+        fig.suptitle(title, fontsize=10)
+        fig.tight_layout()
+        fig.savefig(out / f"c_trend_{_slug(title.split(' (')[0])}.png")
+        plt.close(fig)
+
+
+def _plot_vs_c(
+    ax: Any, series: dict[str, list[str]], conds: dict[str, Any], metric: str, fmt: str
+) -> None:
+    """Ours per c (one line per series, mean ± std) and the paper's, where it gives the metric."""
+    width = 0.1 * len(series)
+    for k, (label, names) in enumerate(series.items()):
+        cs = np.array([int(conds[n]["overrides"]["controller.c"]) for n in names], dtype=float)
+        ours = [conds[n]["summary"][metric] for n in names]
+        shift = -width / 2 + k * 0.1
         ax.errorbar(
-            np.array(cs) - 0.05,
+            cs + shift,
             [o["mean"] for o in ours],
             [o["std"] for o in ours],
-            fmt="o-",
+            fmt=fmt,
             capsize=3,
-            label="relayswarm",
+            label=label,
         )
+    names = next(iter(series.values()))
+    if all(metric in conds[n]["paper"] for n in names):
+        cs = np.array([int(conds[n]["overrides"]["controller.c"]) for n in names], dtype=float)
+        paper = [conds[n]["paper"][metric] for n in names]
         ax.errorbar(
-            np.array(cs) + 0.05,
+            cs + width / 2,
             [p[0] for p in paper],
-            [p[1] for p in paper],
+            [p[1] or 0.0 for p in paper],
             fmt="s--",
             capsize=3,
             label="paper",
         )
-        ax.set_xlabel("c")
-        ax.set_ylabel("minimum connections per robot")
         ax.set_xticks(cs)
-        ax.legend()
-        fig.tight_layout()
-        fig.savefig(out / "min_connections.png")
-        plt.close(fig)
+    ax.set_xlabel("c")

@@ -7,8 +7,11 @@ run for a seed. Used for fast sweeps and tests.
 
 from __future__ import annotations
 
+import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+
+import numpy as np
 
 from agent.controller import Controller
 from common.messages import Command, Observation, decode, encode
@@ -27,8 +30,14 @@ def run_inproc(
     episode: Episode,
     progress: Callable[[Episode], None] | None = None,
     stop_requested: Callable[[], bool] = lambda: False,
+    observer: Callable[[Episode, Mapping[int, Controller]], None] | None = None,
 ) -> float:
-    """Run the episode to its end; return the wall seconds from tick 0."""
+    """Run the episode to its end; return the wall seconds from tick 0.
+
+    ``observer`` (optional) sees the world and every controller after the controllers stepped
+    and before the world moves, i.e. the state the observations of this tick were taken from;
+    it must only read (the bearing-error ablation uses it).
+    """
     sc = episode.scenario
     world = episode.world
     controllers = {rid: Controller(sc.controller, rid, sc.seed, sc.dt_s) for rid in world.robot_ids}
@@ -43,8 +52,57 @@ def run_inproc(
             cmd = ctl.step(decode(encode(obs), Observation))
             commands[rid] = decode(encode(cmd), Command)
             episode.behaviour_sets[rid] = ctl.behaviour_set
+        if observer is not None:
+            observer(episode, controllers)
         world.step(commands)
         episode.after_step()
         if progress is not None:
             progress(episode)
     return time.monotonic() - start
+
+
+class BearingErrorSampler:
+    """An ``observer`` for :func:`run_inproc`: every robot's bearing estimates against the truth.
+
+    Once per ``every_s`` simulated seconds, for each robot and each neighbour it currently
+    estimates (its particle filters, or the oracle's noisy truth), the absolute angle between
+    the estimate (robot frame) and the true bearing from world positions and headings. The pf
+    ablation reports its median and 90th percentile; only the in-process transport has both
+    the controllers and the world at hand.
+    """
+
+    def __init__(self, every_s: float = 1.0) -> None:
+        self.every_s = every_s
+        self.errors_deg: list[float] = []
+
+    def __call__(self, episode: Episode, controllers: Mapping[int, Controller]) -> None:
+        world = episode.world
+        every = max(1, round(self.every_s / world.dt))
+        if world.tick % every:
+            return
+        pos, theta, alive = world.positions, world.theta, world.alive
+        for rid, ctl in controllers.items():
+            estimates = ctl.telemetry().bearings
+            ids = [n for n in estimates if 0 <= n < len(pos) and alive[n]]
+            if not ids:
+                continue
+            d = pos[ids] - pos[rid]
+            truth = np.arctan2(d[:, 1], d[:, 0]) - theta[rid]
+            est = np.array([estimates[n] for n in ids])
+            err = np.abs((est - truth + math.pi) % (2.0 * math.pi) - math.pi)
+            self.errors_deg.extend(np.degrees(err).tolist())
+
+    def summary(self) -> dict[str, float | int | None]:
+        """Median and 90th percentile (degrees) and the sample count: keys for result.json."""
+        if not self.errors_deg:
+            return {
+                "bearing_error_median_deg": None,
+                "bearing_error_p90_deg": None,
+                "bearing_error_samples": 0,
+            }
+        e = np.array(self.errors_deg)
+        return {
+            "bearing_error_median_deg": round(float(np.median(e)), 2),
+            "bearing_error_p90_deg": round(float(np.percentile(e, 90)), 2),
+            "bearing_error_samples": len(e),
+        }

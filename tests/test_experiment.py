@@ -1,11 +1,22 @@
-"""`relayswarm experiment paper` stays runnable: a short run of every condition, two seeds."""
+"""`relayswarm experiment SUITE` stays runnable: short runs of every suite (paper: every
+condition, two seeds; the others: a few conditions, one seed), and the runner's contracts."""
 
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
+import pytest
+
+from common import scenario
+from common.scenario import ControllerConfig
+from relayswarm.experiment import SUITES, _finished, _run_key, _slug, _zenoh_args, run_one
 from tests.conftest import relayswarm
+
+PNG = b"\x89PNG"
+MAPS = ("office", "corridor", "twocorridor", "lshape")
 
 
 def test_short_experiment_writes_tables_and_figures(tmp_path: Path) -> None:
@@ -50,3 +61,116 @@ def test_short_experiment_writes_tables_and_figures(tmp_path: Path) -> None:
         "runs/office_BS2/s2/final.png",
     ):
         assert (out / png).read_bytes()[:4] == b"\x89PNG", png
+
+
+def _short_suite(tmp_path: Path, suite: str, *only: str) -> dict[str, Any]:
+    """`relayswarm experiment SUITE` for a few simulated seconds, one seed, a few conditions."""
+    out = tmp_path / suite
+    args = [a for name in only for a in ("--only", name)]
+    r = relayswarm(
+        "experiment", suite, "--runs", "1", "--max-time", "4", "--jobs", "2", "--out", str(out),
+        *args, timeout=120,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    doc = json.loads((out / "results.json").read_text())
+    for name, cond in doc["conditions"].items():
+        assert cond["summary"]["runs"] == 1, name
+        assert cond["runs"][0]["sim_time_s"] == 4.0, name
+        assert cond["summary"]["coverage_m2"]["mean"] > 0, name
+        assert cond["groups"], name
+        assert (out / "runs" / _slug(name) / "s1" / "final.png").read_bytes()[:4] == PNG, name
+    assert (out / "coverage_over_time.png").read_bytes()[:4] == PNG
+    doc["table"] = (out / "results.md").read_text()
+    doc["out"] = out
+    return doc
+
+
+def test_ablations_suite_tables_and_bearing_error(tmp_path: Path) -> None:
+    doc = _short_suite(tmp_path, "ablations", "c=2", "office BS2", "shadowing 8", "decay 0.5")
+    names = list(doc["conditions"])
+    assert names == [
+        "open c=2 closest-then-filter",
+        "open c=2 filter-then-closest",
+        "open c=2 pf",
+        "office BS2 pf (default)",
+        "office BS2 oracle",
+        "office shadowing 8 dB",
+        "office acquiescence decay 0.5 /s",
+    ]
+    runs = {n: c["runs"][0] for n, c in doc["conditions"].items()}
+    # the oracle's error is its own noise (10°): median of |N(0, 10°)| is 6.7°
+    assert 3.0 < runs["office BS2 oracle"]["bearing_error_median_deg"] < 12.0
+    assert runs["office BS2 pf (default)"]["bearing_error_p90_deg"] > 0
+    assert "bearing_error_median_deg" not in runs["office shadowing 8 dB"]
+    table = doc["table"]
+    for title in ("### closest rule", "### bearings", "### radio", "### thresholds"):
+        assert title in table
+    assert "| office shadowing 8 dB | 1 |" in table and "bearing error median / p90" in table
+    assert (doc["out"] / "c_trend_closest_rule.png").read_bytes()[:4] == PNG
+
+
+def test_buildings_suite_runs_every_shipped_map(tmp_path: Path) -> None:
+    doc = _short_suite(tmp_path, "buildings")
+    assert list(doc["conditions"]) == ["corridor", "twocorridor", "lshape"]
+    for name, cond in doc["conditions"].items():
+        assert cond["runs"][0]["coverage_fraction"] is not None, name
+    assert "| lshape | 1 |" in doc["table"]
+
+
+def test_beyond_suite_defines_paper_and_tether_pairs(tmp_path: Path) -> None:
+    names = [c.name for c in SUITES["beyond"]]
+    assert names == [f"{m} {v}" for m in MAPS for v in ("paper", "tether")]
+    if "exploration" not in ControllerConfig.model_fields:
+        pytest.skip("controller.exploration does not exist yet")
+    doc = _short_suite(tmp_path, "beyond", "lshape")
+    assert list(doc["conditions"]) == ["lshape paper", "lshape tether"]
+
+
+def test_only_that_matches_nothing_is_a_usage_error() -> None:
+    r = relayswarm("experiment", "buildings", "--only", "no such condition")
+    assert r.returncode == 2 and "no condition matches" in r.stderr
+
+
+def test_bearing_error_sampling_leaves_the_run_unchanged(tmp_path: Path) -> None:
+    cond = next(c for c in SUITES["ablations"] if c.name == "office BS2 pf (default)")
+    plain = replace(cond, bearing_error=False)
+    sampled = run_one(cond, 3, 6.0, "inproc", tmp_path / "a")
+    unsampled = run_one(plain, 3, 6.0, "inproc", tmp_path / "b")
+    assert sampled["robots_final"] == unsampled["robots_final"]
+    assert sampled["bearing_error_samples"] > 0 and "bearing_error_samples" not in unsampled
+
+
+def test_zenoh_overrides_go_through_a_scenario_file(tmp_path: Path) -> None:
+    cond = next(c for c in SUITES["ablations"] if c.name == "office shadowing 8 dB")
+    args = _zenoh_args(cond, 2, 30.0, tmp_path)
+    assert args[args.index("--scenario") + 1] == str(tmp_path / "scenario.toml")
+    sc = scenario.load(str(tmp_path / "scenario.toml"))
+    assert sc.radio.shadowing_sigma_db == 8.0
+    assert sc == scenario.load("office").with_overrides(**{"radio.shadowing_sigma_db": 8.0})
+    paper = next(c for c in SUITES["paper"] if c.name == "open c=3")
+    args = _zenoh_args(paper, 1, None, tmp_path)  # the paper's conditions keep their flags
+    assert args[args.index("--scenario") + 1] == "open" and "--c" in args
+
+
+def test_resume_reuses_finished_runs_and_tabulates_the_rest(tmp_path: Path) -> None:
+    out = tmp_path / "abl"
+    base = ("experiment", "ablations", "--max-time", "3", "--jobs", "1", "--out", str(out))
+    r = relayswarm(*base, "--runs", "2", "--only", "c=2 closest", timeout=120)
+    assert r.returncode == 0, r.stderr[-3000:]
+    first = json.loads((out / "results.json").read_text())["conditions"]
+    r = relayswarm(
+        *base, "--runs", "1", "--only", "c=3 closest", "--only", "c=2 closest", "--resume",
+        timeout=120,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "open c=2 closest-then-filter seed 1: reused" in r.stderr
+    doc = json.loads((out / "results.json").read_text())["conditions"]
+    assert list(doc) == ["open c=2 closest-then-filter", "open c=3 closest-then-filter"]
+    # seed 2 of c=2 is kept although --runs is 1; the header says the counts differ
+    assert (
+        doc["open c=2 closest-then-filter"]["runs"] == first["open c=2 closest-then-filter"]["runs"]
+    )
+    assert "Runs per condition: 1-2" in (out / "results.md").read_text()
+    cond = next(c for c in SUITES["ablations"] if c.name == "open c=3 closest-then-filter")
+    assert _finished(out / "runs" / _slug(cond.name) / "s1", _run_key(cond, 3.0)) is not None
+    assert _finished(out / "runs" / _slug(cond.name) / "s1", _run_key(cond, 5.0)) is None
