@@ -17,7 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from common.radio import NominalRadio
 
-BUILTIN_SCENARIOS = ("open", "office")
+BUILTIN_SCENARIOS = ("open", "office", "corridor", "twocorridor", "lshape")
 
 
 class ScenarioError(ValueError):
@@ -81,6 +81,13 @@ class ControllerConfig(_Frozen):
     bearing: Literal["pf", "oracle"] = "pf"
     oracle_noise_deg: float = Field(10.0, ge=0, le=180)
     particles: int = Field(128, ge=8, le=4096)
+    bearing_max_neighbours: int | None = Field(
+        None,
+        ge=1,
+        le=5000,
+        description="bearings (and the force sums) for the K strongest neighbours only; "
+        "None: all. Bounds the agent's work in a crowd; keep K >= c",
+    )
     rssi_sigma_db: float = Field(
         3.0, gt=0, le=30, description="RSSI noise the particle filter assumes"
     )

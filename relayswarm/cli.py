@@ -49,7 +49,13 @@ class ClosestRule(StrEnum):
     filter_then_closest = "filter-then-closest"
 
 
-ScenarioOpt = Annotated[str, typer.Option(help="open, office, or a scenario .toml file")]
+class Exploration(StrEnum):
+    paper = "paper"
+    tether = "tether"
+
+
+SCENARIOS_HELP = "open, office, corridor, twocorridor, lshape, or a scenario .toml file"
+ScenarioOpt = Annotated[str, typer.Option(help=SCENARIOS_HELP)]
 MapOpt = Annotated[
     str | None,
     typer.Option("--map", help="a built-in map name or a GeoJSON file (overrides the scenario's)"),
@@ -72,6 +78,10 @@ ModeOpt = Annotated[Mode | None, typer.Option(help="lockstep (deterministic) or 
 RuleOpt = Annotated[
     ClosestRule | None,
     typer.Option("--closest-rule", help="reading of 'the c closest neighbours that comply'"),
+]
+ExplorationOpt = Annotated[
+    Exploration | None,
+    typer.Option(help="BS2 as in the paper, or tether: keep the links held (agent/tether.py)"),
 ]
 FailOpt = Annotated[
     list[str] | None, typer.Option("--fail", help="K@T: SIGKILL robot K's process at sim time T")
@@ -144,6 +154,7 @@ def run(
     ] = Transport.zenoh,
     mode: ModeOpt = None,
     closest_rule: RuleOpt = None,
+    exploration: ExplorationOpt = None,
     run_id: RunIdOpt = None,
     listen: ListenOpt = None,
     connect: ConnectOpt = None,
@@ -176,6 +187,7 @@ def run(
         max_time=max_time,
         mode=mode,
         closest_rule=closest_rule,
+        exploration=exploration,
         fail=fail,
     )
     try:
@@ -269,7 +281,9 @@ def _run_inproc(sc, world_map, failures, out_dir: Path) -> dict:
 
 @app.command()
 def world(
-    scenario: ScenarioOpt = "office",
+    scenario: Annotated[
+        str | None, typer.Option(help=f"{SCENARIOS_HELP} (default office)")
+    ] = None,
     map: MapOpt = None,
     robots: RobotsOpt = None,
     c: COpt = None,
@@ -279,27 +293,64 @@ def world(
     max_time: MaxTimeOpt = None,
     mode: ModeOpt = None,
     closest_rule: RuleOpt = None,
+    exploration: ExplorationOpt = None,
     fail: FailOpt = None,
-    run_id: Annotated[str, typer.Option("--run-id")] = "default",
+    run_id: Annotated[
+        str | None, typer.Option("--run-id", help="default: 'default', or the checkpoint's")
+    ] = None,
     listen: ListenOpt = None,
     connect: ConnectOpt = None,
     zenoh_config: ZenohConfigOpt = None,
     certs: CertsOpt = None,
     expect: Annotated[
-        int | None, typer.Option(min=1, help="robots to wait for before tick 0 (default: all)")
+        int | None,
+        typer.Option(
+            min=1, help="robots to wait for before tick 0 (default: all, or all alive on --resume)"
+        ),
     ] = None,
     wait_timeout: Annotated[float, typer.Option(help="seconds to wait for the robots")] = 120.0,
-    out: Annotated[Path, typer.Option(help="where result.json and final.png go")] = Path(
-        "runs/world"
-    ),
+    out: Annotated[
+        Path | None,
+        typer.Option(help="where result.json, final.png and checkpoint.json go (runs/world)"),
+    ] = None,
+    checkpoint_every: Annotated[
+        float,
+        typer.Option(
+            "--checkpoint-every",
+            min=0.0,
+            help="simulated seconds between checkpoints in OUT/checkpoint.json (0: none)",
+        ),
+    ] = 5.0,
+    resume: Annotated[
+        Path | None,
+        typer.Option(
+            "--resume",
+            help="continue the run whose checkpoint.json is in DIR (scenario, map, run id and "
+            "pending --fail from it; --out defaults to DIR)",
+        ),
+    ] = None,
 ) -> None:
     """Only the world server, for multi-host runs: robots join with `relayswarm agent`."""
     from relayswarm.processes import die_with_parent
     from relayswarm.runconfig import UsageError, resolve
 
     die_with_parent()
+    given = {
+        "--scenario": scenario,
+        "--map": map,
+        "--robots": robots,
+        "--c": c,
+        "--bs2": bs2,
+        "--bearing": bearing,
+        "--seed": seed,
+        "--max-time": max_time,
+        "--mode": mode,
+        "--closest-rule": closest_rule,
+        "--exploration": exploration,
+        "--fail": fail or None,
+    }
     opts = _options(
-        scenario=scenario,
+        scenario=scenario or "office",
         map=map,
         robots=robots,
         c=c,
@@ -309,10 +360,22 @@ def world(
         max_time=max_time,
         mode=mode,
         closest_rule=closest_rule,
+        exploration=exploration,
         fail=fail,
     )
     try:
-        sc, world_map, failures = resolve(opts)
+        checkpoint = None
+        if resume is not None:
+            from relayswarm.worldproc import load_checkpoint
+
+            if clash := [k for k, v in given.items() if v is not None]:
+                raise ValueError(
+                    f"--resume takes the scenario from its checkpoint: drop {', '.join(clash)}"
+                )
+            checkpoint = load_checkpoint(resume)
+            sc, world_map, failures = checkpoint.scenario, checkpoint.world_map, []
+        else:
+            sc, world_map, failures = resolve(opts)
         from common.zenoh_config import ZenohSettings
 
         # Connected to a router and told nothing to listen on, the world is a client of it:
@@ -331,14 +394,27 @@ def world(
         )
         from common import keys
 
-        keys.check_run_id(run_id)
+        run_id = keys.check_run_id(
+            run_id or (checkpoint.run_id if checkpoint is not None else "default")
+        )
     except (UsageError, ValueError) as err:
         raise _usage(str(err)) from None
     from relayswarm.worldproc import serve
 
     stop = _stop_event()
+    out_dir = out or resume or Path("runs/world")
     code = serve(
-        sc, world_map, failures, run_id, settings, expect or sc.robots, wait_timeout, out, stop
+        sc,
+        world_map,
+        failures,
+        run_id,
+        settings,
+        expect,
+        wait_timeout,
+        out_dir,
+        stop,
+        checkpoint_every_s=checkpoint_every,
+        resume=checkpoint,
     )
     raise typer.Exit(code)
 
@@ -423,7 +499,8 @@ def agent(
     typer.echo(
         f"agent done: {stats.steps} steps, {stats.repeats} repeats, "
         f"{stats.stale_stops} stale stops, "
-        f"{stats.rejected} rejected"
+        f"{stats.rejected} rejected, "
+        f"{driver.world_losses} world losses, {driver.reclaims} claims again"
     )
 
 
@@ -543,44 +620,98 @@ def make_certs(
     )
 
 
-experiment_app = typer.Typer(help="Reproduce the paper's results.", no_args_is_help=True)
+experiment_app = typer.Typer(
+    help="Reproduce the paper's results, its ablations and more buildings.", no_args_is_help=True
+)
 app.add_typer(experiment_app, name="experiment")
 
+SUITE_HELP = {
+    "paper": "Obstacle-free c = 2..5 and the office with and without BS2, K seeds each, "
+    "vs the paper.",
+    "ablations": "Closest-rule readings, pf vs oracle (with bearing error), radio, thresholds.",
+    "buildings": "20 robots with BS2 on corridor, twocorridor and lshape (office settings).",
+    "beyond": "The office and the buildings: the paper's exploration vs controller.exploration "
+    "= tether.",
+}
 
-@experiment_app.command("paper")
-def experiment_paper(
-    runs: Annotated[int, typer.Option(min=1, max=1000, help="seeds per condition")] = 10,
-    jobs: Annotated[
-        int, typer.Option(min=0, max=64, help="runs in parallel (0: the cores)")
-    ] = 0,
-    transport: Annotated[
-        Transport, typer.Option(help="inproc (default) or zenoh processes")
-    ] = Transport.inproc,
-    max_time: MaxTimeOpt = None,
-    out: Annotated[
-        Path | None, typer.Option(help="output folder (default: runs/experiment-...)")
-    ] = None,
-) -> None:
-    """Obstacle-free c = 2..5 and the office with and without BS2, K seeds each, vs the paper."""
-    from rich.console import Console
-    from rich.progress import Progress
 
-    from relayswarm.experiment import CONDITIONS, run_experiment
+def _experiment_command(suite: str, default_runs: int) -> None:
+    """Register `relayswarm experiment SUITE`: the same options and outputs for every suite."""
 
-    out_dir = out or _default_out("experiment", runs)
-    jobs = jobs or (os.cpu_count() or 1)
-    console = Console(stderr=True)
-    with Progress(console=console, disable=not console.is_terminal) as progress:
-        task = progress.add_task("experiment", total=runs * len(CONDITIONS))
+    def command(
+        runs: Annotated[
+            int, typer.Option(min=1, max=1000, help="seeds per condition")
+        ] = default_runs,
+        jobs: Annotated[
+            int, typer.Option(min=0, max=64, help="runs in parallel (0: the cores)")
+        ] = 0,
+        transport: Annotated[
+            Transport, typer.Option(help="inproc (default) or zenoh processes")
+        ] = Transport.inproc,
+        max_time: MaxTimeOpt = None,
+        out: Annotated[
+            Path | None, typer.Option(help="output folder (default: runs/experiment-...)")
+        ] = None,
+        only: Annotated[
+            list[str] | None,
+            typer.Option("--only", help="run only the conditions whose name contains this"),
+        ] = None,
+        resume: Annotated[
+            bool,
+            typer.Option(
+                "--resume",
+                help="reuse the finished runs in --out; tabulate every condition found there",
+            ),
+        ] = False,
+    ) -> None:
+        from rich.console import Console
+        from rich.progress import Progress
 
-        def tick(line: str) -> None:
-            progress.advance(task)
-            if not console.is_terminal:
-                console.print(line)
+        from relayswarm.experiment import SUITES, run_experiment, select
 
-        run_experiment(runs, jobs, transport.value, out_dir, max_time, progress=tick)
-    typer.echo((out_dir / "results.md").read_text())
-    typer.echo(f"wrote {out_dir}/results.json, results.md and figures")
+        try:
+            conditions = select(SUITES[suite], only or ())
+        except ValueError as err:
+            raise _usage(str(err)) from None
+        label = "experiment" if suite == "paper" else f"experiment-{suite}"
+        out_dir = out or _default_out(label, runs)
+        jobs = jobs or (os.cpu_count() or 1)
+        console = Console(stderr=True)
+        start = time.monotonic()
+        with Progress(console=console, disable=not console.is_terminal) as progress:
+            task = progress.add_task(label, total=runs * len(conditions))
+
+            def tick(line: str) -> None:
+                progress.advance(task)
+                if not console.is_terminal:
+                    done = int(progress.tasks[0].completed)
+                    console.print(
+                        f"[{done}/{runs * len(conditions)} {time.monotonic() - start:,.0f} s] "
+                        + line,
+                        soft_wrap=True,
+                        markup=False,
+                    )
+
+            run_experiment(
+                runs,
+                jobs,
+                transport.value,
+                out_dir,
+                max_time,
+                conditions,
+                progress=tick,
+                resume=resume,
+                tabulate=SUITES[suite],
+            )
+        typer.echo((out_dir / "results.md").read_text())
+        typer.echo(f"wrote {out_dir}/results.json, results.md and figures")
+
+    command.__doc__ = SUITE_HELP[suite]
+    experiment_app.command(suite)(command)
+
+
+for _suite, _runs in (("paper", 10), ("ablations", 3), ("buildings", 3), ("beyond", 3)):
+    _experiment_command(_suite, _runs)
 
 
 def main() -> None:

@@ -26,6 +26,7 @@ class RunOptions:
     max_time: float | None = None
     mode: str | None = None
     closest_rule: str | None = None
+    exploration: str | None = None
     fail: tuple[str, ...] = ()
 
     def as_args(self) -> list[str]:
@@ -40,6 +41,7 @@ class RunOptions:
             ("--max-time", self.max_time),
             ("--mode", self.mode),
             ("--closest-rule", self.closest_rule),
+            ("--exploration", self.exploration),
         ):
             if value is not None:
                 args += [flag, str(value)]
@@ -64,6 +66,7 @@ def resolve(opts: RunOptions) -> tuple[Scenario, MapModel, list[FailSpec]]:
                 "controller.bs2": opts.bs2,
                 "controller.bearing": opts.bearing,
                 "controller.closest_rule": opts.closest_rule,
+                "controller.exploration": opts.exploration,
             }
         )
         world_map = load_map(sc.map)

@@ -36,6 +36,7 @@ def _spawn() -> dict:
         (["--fail", "99@10", "--robots", "3"], "robot 99"),
         (["--listen", "nowhere"], "endpoint"),
         (["--run-id", "a/b"], "run id"),
+        (["--exploration", "teleport"], "--exploration"),
     ],
 )
 def test_bad_options_exit_2_with_one_line(args: list[str], needle: str) -> None:
@@ -77,3 +78,19 @@ def test_bad_scenario_file_exits_2(tmp_path: Path) -> None:
     f.write_text("robots = 3\n[controller]\nc = 0\n")
     r = relayswarm("run", "--scenario", str(f), timeout=60)
     assert r.returncode == 2 and "controller.c" in r.stderr
+
+
+@pytest.mark.parametrize("scenario", ["corridor", "twocorridor", "lshape"])
+def test_shipped_building_scenarios_run_by_name_in_either_exploration_mode(
+    tmp_path: Path, scenario: str
+) -> None:
+    for mode in ("paper", "tether"):
+        out = tmp_path / mode
+        done = relayswarm(
+            *("run", "--transport", "inproc", "--scenario", scenario, "--exploration", mode),
+            *("--robots", "4", "--max-time", "5", "--out", str(out)),
+        )
+        assert done.returncode == 0, done.stderr
+        result = json.loads((out / "result.json").read_text())
+        assert (result["scenario"], result["exploration"]) == (scenario, mode)
+        assert result["ticks"] > 0

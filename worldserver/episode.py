@@ -244,6 +244,7 @@ class Episode:
             "bs2": sc.controller.bs2,
             "bearing": sc.controller.bearing,
             "closest_rule": sc.controller.closest_rule,
+            "exploration": sc.controller.exploration,
             "seed": sc.seed,
             "mode": sc.mode,
             "dt_s": sc.dt_s,
