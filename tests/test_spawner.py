@@ -166,14 +166,21 @@ def test_nothing_outlives_the_launcher(
     reaper.append(launcher)
 
     def everyone() -> list[psutil.Process] | None:
+        """The world and 3 agents, once every one is the launcher's direct child (as without
+        the spawner); while an agent is still being adopted its intermediate is in between."""
         procs = _family(launcher)
         roles = [_role(p) for p in procs]
-        return procs if roles.count("agent") == 3 and "world" in roles else None
+        if roles.count("agent") != 3 or "world" not in roles:
+            return None
+        try:
+            children = {p.pid for p in psutil.Process(launcher.pid).children()}
+            direct = all(p.ppid() == launcher.pid for p in procs if _role(p) == "agent")
+        except psutil.Error:
+            return None
+        return procs if direct and {p.pid for p in procs} == children else None
 
-    procs = wait_for(everyone, 90, "the world and 3 agents")
+    procs = wait_for(everyone, 90, "the world and 3 agents, all the launcher's own children")
     agents = [p for p in procs if _role(p) == "agent"]
-    assert all(a.ppid() == launcher.pid for a in agents)  # direct children, as without it
-    assert {p.pid for p in procs} == {p.pid for p in psutil.Process(launcher.pid).children()}
     wait_for(  # it forked them, has done its work and left
         lambda: "spawner" not in [_role(p) for p in _family(launcher)], 30, "the spawner to leave"
     )
