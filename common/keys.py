@@ -71,7 +71,7 @@ def claim_robot_id_of(key: str) -> int | None:
     if not parts[4].isascii() or not parts[4].isdigit():
         return None
     value = int(parts[4])
-    return value if value >= 1 else None
+    return value if value >= 1 and parts[4] == str(value) else None
 
 
 def all_cmds(run: str) -> str:
@@ -95,7 +95,8 @@ def robot_id_of(key: str) -> int | None:
         value = int(parts[3])
     except ValueError:
         return None
-    return value if value >= 1 else None
+    # only the canonical spelling: int() also takes "٣", " 3", "+3", "0_3", "03"
+    return value if value >= 1 and parts[3] == str(value) else None
 
 
 def world_alive(run: str) -> str:

@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from common import keys
 from common.messages import (
     SCHEMA_VERSION,
     Claim,
@@ -176,3 +177,12 @@ def test_well_formed_msgpack_with_wrong_fields_never_crashes(body: dict, kind: s
             decode(payload, cls)
         except WireError:
             pass
+
+
+@pytest.mark.parametrize("spelling", ["٣", " 3", "+3", "0_3", "03", "3 ", "-3", "0"])
+def test_a_robot_id_in_a_key_has_one_spelling(spelling: str) -> None:
+    """int() reads all of these as 3 (or 0): a key spelled so must not pass for robot 3's."""
+    assert keys.robot_id_of(f"relayswarm/run/robot/{spelling}/cmd") is None
+    assert keys.claim_robot_id_of(f"relayswarm/run/world/claim/{spelling}") is None
+    assert keys.robot_id_of("relayswarm/run/robot/3/cmd") == 3
+    assert keys.claim_robot_id_of("relayswarm/run/world/claim/3") == 3
