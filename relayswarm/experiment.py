@@ -625,6 +625,11 @@ def _mean_series(
     return longest[:n, 0], np.mean(col, axis=0)
 
 
+def _has_floor(cond: dict[str, Any]) -> bool:
+    """Every run has a floor area (a map boundary), so coverage can be shown as a share of it."""
+    return all(r.get("coverage_fraction") for r in cond["runs"])
+
+
 SMOOTH_S = 100  # samples (one per simulated second) in the connected-fraction running mean
 
 
@@ -639,8 +644,13 @@ def figures(doc: dict[str, Any], out: Path) -> None:
 
     conds = doc["conditions"]
     groups = _groups(doc)
-    if groups:
-        panels = groups
+    if groups:  # one panel per table, split where it mixes floors (%) and open space (m²)
+        panels = {}
+        for title, names in groups.items():
+            parts = [[n for n in names if _has_floor(conds[n]) == floor] for floor in (False, True)]
+            for part in (p for p in parts if p):
+                scenarios = ", ".join(dict.fromkeys(conds[n]["scenario"] for n in part))
+                panels[f"{title}: {scenarios}" if len(part) < len(names) else title] = part
     else:  # the paper suite: obstacle-free and office side by side
         opens = [n for n in conds if n.startswith("open")]
         panels = {"obstacle-free": opens, "office": [n for n in conds if n not in opens]}
@@ -652,9 +662,7 @@ def figures(doc: dict[str, Any], out: Path) -> None:
             break
         fig, axes = plt.subplots(rows, cols, figsize=(6 * cols, 4.2 * rows), dpi=110, squeeze=False)
         for ax, (title, names) in zip(axes.ravel(), panels.items(), strict=False):
-            fraction = bool(groups) and all(
-                r.get("coverage_fraction") for n in names for r in conds[n]["runs"]
-            )
+            fraction = bool(groups) and all(_has_floor(conds[n]) for n in names)
             for name in names:
                 t, y = _mean_series(conds[name], bool(groups), fraction, column)
                 if column == 2 and len(y) > SMOOTH_S:  # links come and go: show the trend
