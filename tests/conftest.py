@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -30,6 +31,16 @@ def wait_for(cond: Callable[[], Any], timeout: float, what: str, every: float = 
             return value
         time.sleep(every)
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def interruptible() -> None:
+    """``preexec_fn`` for a process the test will Ctrl-C: SIGINT back to its default.
+
+    A shell starts a background job (``bash .ci/run &``) with SIGINT ignored, an ignored signal
+    stays ignored across exec, and Python then installs no KeyboardInterrupt handler: the
+    launcher under test would never see the Ctrl-C (a terminal's foreground job always does).
+    """
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def read_result(out: Path) -> dict[str, Any]:

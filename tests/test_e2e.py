@@ -10,7 +10,7 @@ from pathlib import Path
 import psutil
 import pytest
 
-from tests.conftest import CLI, read_result, relayswarm, wait_for
+from tests.conftest import CLI, interruptible, read_result, relayswarm, wait_for
 
 pytestmark = pytest.mark.e2e
 
@@ -101,6 +101,7 @@ def test_no_orphans_when_the_launcher_is_stopped(
         stdin=subprocess.DEVNULL,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
+        preexec_fn=interruptible,
     )
     reaper.append(launcher)
     kids = wait_for(
@@ -116,7 +117,9 @@ def test_no_orphans_when_the_launcher_is_stopped(
     )
     time.sleep(0.5)  # let the run get under way; the assertions below wait on conditions
     launcher.send_signal(how)
-    launcher.wait(timeout=30)
+    code = launcher.wait(timeout=30)
+    assert code == (130 if how == signal.SIGINT else -9)
+
     def survivors() -> list[str]:
         out = []
         for k in kids:

@@ -26,7 +26,7 @@ import zenoh
 from common.zenoh_config import ZenohSettings, free_tcp_port
 from relayswarm.processes import Child, ProcessGroup
 from relayswarm.spawner import SpawnerFailed
-from tests.conftest import CLI, read_result, relayswarm, wait_for
+from tests.conftest import CLI, interruptible, read_result, relayswarm, wait_for
 
 
 def _gone(proc: psutil.Process) -> bool:
@@ -162,6 +162,7 @@ def test_nothing_outlives_the_launcher(
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         start_new_session=True,  # its own process group: SIGINT to it is a terminal's Ctrl-C
+        preexec_fn=interruptible,
     )
     reaper.append(launcher)
 
