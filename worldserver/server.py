@@ -396,9 +396,9 @@ class WorldServer:
             self._maybe_checkpoint()
             self._kill_due()
             world = ep.world
-            obs = world.observations()
-            payloads = {rid: encode(o) for rid, o in obs.items()}
-            for rid, p in payloads.items():
+            payloads: dict[int, bytes] = {}
+            for rid, o in world.observations().items():  # each sent once encoded: robot 1
+                payloads[rid] = p = encode(o)  # thinks while the world encodes robot 2's
                 self._sensor_pubs[rid].put(p)
             if sc.mode == "lockstep":
                 self._commands = {}
