@@ -1,11 +1,15 @@
 """Controller step time with k neighbours, pf and oracle bearings (DESIGN section 8).
 
-    python bench/agent_step.py [--json F] [--repeats N]
+    python bench/agent_step.py [--json F] [--repeats N] [--gap-ms G]
 
 Writes at least {"pf_20_neighbours_us", "oracle_20_neighbours_us"} (medians, microseconds).
 The observations are those of a robot driving and turning among k neighbours at 5-15 m.
 The "K = 12" rows cap the attended neighbours (``controller.bearing_max_neighbours``, as
 bench/lockstep.py does for N >= 50): 99 neighbours is a robot in a bunched crowd of 100.
+
+``--gap-ms G`` sleeps G ms before each timed step, as a robot's process waits between ticks
+(a 20-robot lockstep run ticks every 12-15 ms): the step then starts with cold caches, which on
+this 2-core VM costs it 2-3 x the back-to-back figure (docs/performance.md, "In situ").
 """
 
 from __future__ import annotations
@@ -41,7 +45,9 @@ def observations(k: int, n: int, seed: int = 0) -> list[Observation]:
     return out
 
 
-def bench(bearing: str, k: int, repeats: int, cap: int | None = None) -> np.ndarray:
+def bench(
+    bearing: str, k: int, repeats: int, cap: int | None = None, gap_s: float = 0.0
+) -> np.ndarray:
     overrides = {"controller.bearing": bearing, "controller.bearing_max_neighbours": cap}
     sc = scen.load("office").with_overrides(**overrides)
     ctl = Controller(sc.controller, 999, 1, sc.dt_s)
@@ -49,26 +55,30 @@ def bench(bearing: str, k: int, repeats: int, cap: int | None = None) -> np.ndar
     it = iter(obs)
     from _common import time_calls
 
-    return time_calls(lambda: ctl.step(next(it)), repeats, warmup=50)
+    return time_calls(lambda: ctl.step(next(it)), repeats, warmup=50, gap_s=gap_s)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", type=Path)
     ap.add_argument("--repeats", type=int, default=2000)
+    ap.add_argument("--gap-ms", type=float, default=0.0, help="idle before each step (cold)")
     args = ap.parse_args()
-    rows, figures = [], {}
+    rows, figures = [], {"gap_ms": args.gap_ms}
     for bearing in ("pf", "oracle"):
         cases = [(k, None) for k in NEIGHBOURS] + list(CAPPED)
         for k, cap in cases:
-            t = bench(bearing, k, args.repeats, cap) * 1e6
+            t = bench(bearing, k, args.repeats, cap, args.gap_ms / 1e3) * 1e6
             med, p90 = float(np.median(t)), float(np.percentile(t, 90))
             suffix = "" if cap is None else f", K = {cap}"
             key = f"{bearing}_{k}_neighbours" + ("" if cap is None else f"_k{cap}")
             rows.append((f"{bearing}, {k} neighbours{suffix}", med, p90))
             figures[f"{key}_us"] = round(med, 2)
             figures[f"{key}_p90_us"] = round(p90, 2)
-    report("agent step (Controller.step), one robot", rows, "us", figures, args.json)
+    title = "agent step (Controller.step), one robot"
+    if args.gap_ms:
+        title += f", {args.gap_ms:g} ms idle before each step"
+    report(title, rows, "us", figures, args.json)
 
 
 if __name__ == "__main__":

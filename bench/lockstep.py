@@ -12,7 +12,8 @@ scenarios): the robots are still bunched at the spawn in these short runs, so wi
 every agent estimates ~N - 1 bearings a tick. ``--cap none`` turns it off, ``--cap K`` sets it
 for every N. ``--no-spawner`` starts each agent as a fresh interpreter (RELAYSWARM_SPAWNER=0),
 as before the pre-loaded spawner. The runs use the source tree this file is in (PYTHONPATH),
-so a fresh clone needs no ``pip install -e``.
+so a fresh clone needs no ``pip install -e``. ``--poll-idle`` keeps idle CPUs polling instead of
+halting for the whole bench (root; see `_common.cpus_poll_when_idle`).
 
     python bench/lockstep.py                       # N = 20 50 100, 60 simulated seconds
     python bench/lockstep.py --robots 20 --json /tmp/lockstep.json
@@ -22,6 +23,7 @@ so a fresh clone needs no ``pip install -e``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import statistics
@@ -32,6 +34,7 @@ import time
 from pathlib import Path
 
 import psutil
+from _common import cpus_poll_when_idle
 
 MIB = 1024 * 1024
 OFFICE_SPAWN_FITS = 36  # the office map's 16 m^2 spawn holds 36 robots 0.6 m apart
@@ -231,9 +234,16 @@ def main() -> None:
     )
     parser.add_argument("--bearing", choices=["pf", "oracle"], default=None)
     parser.add_argument("--no-spawner", action="store_true", help="a fresh interpreter per agent")
+    parser.add_argument("--poll-idle", action="store_true", help="idle CPUs poll, not halt (root)")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
+    with cpus_poll_when_idle() if args.poll_idle else contextlib.nullcontext():
+        rows, figures = run_all(args)
+    report(args, rows, figures)
 
+
+def run_all(args: argparse.Namespace) -> tuple[list[dict], dict[str, float | str | None]]:
+    """Every (N, transport) run of the command line, and the figures for --json."""
     rows = []
     figures: dict[str, float | str | None] = {}
     for robots in args.robots:
@@ -268,9 +278,18 @@ def main() -> None:
         )
         if isinstance(z, float) and isinstance(i, float) and z > 0:
             figures[f"inproc_over_zenoh_{robots}"] = round(i / z, 2)
+    return rows, figures
 
+
+def report(
+    args: argparse.Namespace, rows: list[dict], figures: dict[str, float | str | None]
+) -> None:
+    """The table (and the JSON)."""
     spawner = "off (a fresh interpreter per agent)" if args.no_spawner else "on"
-    print(f"lockstep runs, {args.max_time:g} simulated s (dt = 0.2 s); agent spawner {spawner}")
+    idle = "; idle CPUs poll" if args.poll_idle else ""
+    print(
+        f"lockstep runs, {args.max_time:g} simulated s (dt = 0.2 s); agent spawner {spawner}{idle}"
+    )
     head = (
         f"{'transport':<10}{'scenario':<20}{'N':>5}{'ticks':>7}{'ticks/s':>10}{'start-up s':>12}"
         f"{'procs':>7}{'pids':>6}{'peak PSS MiB':>14}{'agent PSS MiB':>15}"
