@@ -97,25 +97,38 @@ M = TypeVar("M", Observation, Command, Telemetry, WorldState, Claim)
 # ---------------------------------------------------------------- encoding
 
 
+def _plain(value: Any) -> Any:
+    """msgpack's hook for what it cannot pack itself: numpy scalars, as Python numbers."""
+    item = getattr(value, "item", None)
+    if getattr(value, "ndim", None) == 0 and callable(item):
+        plain = item()
+        if type(plain) in (int, float, bool):
+            return plain
+    raise TypeError(f"cannot encode a {type(value).__name__} in a message")
+
+
 def _pack(kind: str, body: dict[str, Any]) -> bytes:
     body["v"] = SCHEMA_VERSION
     body["type"] = kind
-    return msgpack.packb(body, use_bin_type=True)
+    return msgpack.packb(body, use_bin_type=True, default=_plain)
 
 
 def encode(msg: Message) -> bytes:
     if isinstance(msg, Observation):
+        # the sequences and maps go to msgpack as they are (a float64 subclass packs as a
+        # float, a numpy integer through _plain): no per-entry copy, which at 100 robots was
+        # the largest part of the world's encoding (O(N^2) entries a tick)
         body: dict[str, Any] = {
             "tick": msg.tick,
             "t": float(msg.t),
-            "odom": [float(v) for v in msg.odometry],
-            "prox": [float(v) for v in msg.proximity],
+            "odom": msg.odometry,
+            "prox": msg.proximity,
             "prox_max": float(msg.proximity_max_m),
             "bumper": bool(msg.bumper),
-            "rssi": {int(k): float(v) for k, v in msg.rssi.items()},
+            "rssi": msg.rssi,
         }
         if msg.bearing_truth is not None:
-            body["bearing_truth"] = {int(k): float(v) for k, v in msg.bearing_truth.items()}
+            body["bearing_truth"] = msg.bearing_truth
         return _pack("obs", body)
     if isinstance(msg, Command):
         return _pack(
@@ -218,6 +231,10 @@ def _floats(
         raise WireError(f"field {key!r} must be an array, got {type(value).__name__}")
     if len(value) > max_len:
         raise WireError(f"field {key!r} has {len(value)} entries, more than {max_len}")
+    # the fast path, what a world sends: finite floats above lo (NaN fails every comparison);
+    # anything else goes value by value, to convert ints and name what is wrong
+    if all(type(v) is float and lo <= v and -math.inf < v < math.inf for v in value):
+        return tuple(value)
     return tuple(_as_float(v, key, lo) for v in value)
 
 
@@ -229,6 +246,15 @@ def _id_map(
         raise WireError(f"field {key!r} must be a map, got {type(value).__name__}")
     if len(value) > MAX_NEIGHBOURS:
         raise WireError(f"field {key!r} has {len(value)} entries, more than {MAX_NEIGHBOURS}")
+    # the fast path, what a world sends: node ids and finite floats in [lo, hi] (NaN fails
+    # every comparison); anything else goes entry by entry, to convert ints and name the bad one
+    if (
+        -math.inf < lo
+        and hi < math.inf
+        and all(type(k) is int and 0 <= k <= MAX_ROBOT_ID for k in value)
+        and all(type(v) is float and lo <= v <= hi for v in value.values())
+    ):
+        return dict(value)
     out: dict[int, float] = {}
     for k, v in value.items():
         if type(k) is not int or not 0 <= k <= MAX_ROBOT_ID:

@@ -61,6 +61,35 @@ def test_float64_survives_bit_for_bit() -> None:
     assert cmd.linear == x and cmd.angular == math.pi
 
 
+def test_numpy_numbers_encode_as_the_same_plain_numbers() -> None:
+    """A world may hand over numpy scalars (ids, readings): they go on the wire as numbers."""
+    np = pytest.importorskip("numpy")
+    obs = Observation(
+        np.int64(7),
+        np.float64(0.7),
+        (np.float32(0.05), np.float64(-0.001), 0.02),
+        (np.float64(1.0), 2, 0.3),
+        2.0,
+        np.bool_(True),
+        {np.int64(0): np.float64(-61.5), np.int32(3): np.float32(-70.25)},
+        {np.int64(0): np.float64(1.0)},
+    )
+    got = decode(encode(obs), Observation)
+    odometry = (float(np.float32(0.05)), -0.001, 0.02)  # float32's own 0.05, widened
+    assert got == Observation(
+        7, 0.7, odometry, (1.0, 2.0, 0.3), 2.0, True, {0: -61.5, 3: -70.25}, {0: 1.0}
+    )
+    assert type(got.tick) is int and all(type(k) is int for k in got.rssi)
+    assert all(type(v) is float for v in (*got.odometry, *got.proximity, *got.rssi.values()))
+
+
+def test_what_is_not_a_number_does_not_encode() -> None:
+    np = pytest.importorskip("numpy")
+    for bad in (np.zeros(2), object(), 1j):
+        with pytest.raises(TypeError, match="cannot encode"):
+            encode(Observation(1, 0.1, (0.0, 0.0, 0.0), (), 2.0, False, {1: bad}))
+
+
 def _body(**changes: object) -> bytes:
     body = {
         "v": SCHEMA_VERSION,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 COLLISION_AVOIDANCE = "collision-avoidance"
 RANDOM_WALK = "random-walk"
@@ -54,9 +55,13 @@ class Velocity:
 Output = Vector | Velocity
 
 
-@dataclass(frozen=True, slots=True)
-class Neighbour:
-    """What a force behaviour knows of one neighbour: smoothed RSSI (dBm) and bearing (rad)."""
+class Neighbour(NamedTuple):
+    """What a force behaviour knows of one neighbour: smoothed RSSI (dBm) and bearing (rad).
+
+    A named tuple, not a frozen dataclass: the controller builds one per neighbour per tick,
+    and a tuple is built in C (a frozen dataclass's ``__init__`` sets each field through
+    ``object.__setattr__``).
+    """
 
     id: int
     rssi: float
