@@ -3,8 +3,10 @@
 For each robot count N this runs ``python -m relayswarm run --scenario office --robots N``
 as a subprocess (N > 36: the open map with a widened spawn, see `scenario_args`), once
 over zenoh (one OS process per robot) and once with ``--transport inproc`` (one process),
-samples the PSS of the launcher and all its
-descendants with psutil while it runs, then reads ``result.json``.
+samples the PSS and the CPU times of the launcher and all its
+descendants with psutil while it runs, then reads ``result.json``. "agents CPU ms/tick" is the
+CPU the N agent processes use together per tick while the world ticks (all their threads);
+"world CPU ms/tick" the world process's (with inproc: the one process doing everything).
 
 For N >= 50 the agents attend to their K = 12 strongest neighbours only
 (``controller.bearing_max_neighbours``, 3 x the open scenario's c = 4; off by default in the
@@ -164,6 +166,7 @@ def run_once(
     root = psutil.Process(popen.pid)
     peak_total = 0
     per_pid: dict[int, list[int]] = {}
+    cpu: dict[int, list[tuple[float, float]]] = {}  # pid -> [(seconds since launch, CPU s)]
     error = None
     try:
         while popen.poll() is None:
@@ -173,6 +176,13 @@ def run_once(
             total = 0
             for proc in _tree(root):
                 pss = _pss(proc)
+                try:
+                    times = proc.cpu_times()
+                except psutil.Error:
+                    continue
+                cpu.setdefault(proc.pid, []).append(
+                    (time.perf_counter() - t0, times.user + times.system)
+                )
                 if pss is not None:
                     total += pss
                     per_pid.setdefault(proc.pid, []).append(pss)
@@ -204,6 +214,12 @@ def run_once(
     procs = res.get("processes") or []
     agent_pids = {p["pid"] for p in procs if p.get("role") == "agent"}
     agent_medians = [statistics.median(v) for pid, v in per_pid.items() if pid in agent_pids]
+    ticking = (res["startup_s"], res["startup_s"] + res["wall_time_s"])
+    world_pids = {p["pid"] for p in procs if p.get("role") == "world"} or {popen.pid}
+    fig.update(
+        agent_cpu_ms_per_tick=_cpu_ms_per_tick(cpu, agent_pids, ticking, res),
+        world_cpu_ms_per_tick=_cpu_ms_per_tick(cpu, world_pids, ticking, res),
+    )
     fig.update(
         ticks=res["ticks"],
         wall_time_s=res["wall_time_s"],
@@ -215,6 +231,30 @@ def run_once(
         agent_pss_mib=statistics.median(agent_medians) / MIB if agent_medians else None,
     )
     return fig
+
+
+def _cpu_ms_per_tick(
+    cpu: dict[int, list[tuple[float, float]]],
+    pids: set[int],
+    ticking: tuple[float, float],
+    res: dict,
+) -> float | None:
+    """CPU ms per tick of these processes together, from their samples while the world ticked.
+
+    Each process's CPU rate (cores) is taken between its first and last sample inside the
+    ticking window (its start-up and exit left out), and the rates are summed, then divided by
+    the ticks per second. None for a run too short to have two samples inside the window.
+    """
+    if not pids:
+        return None
+    lo, hi = ticking[0] + 0.3, ticking[1] - 0.3
+    cores = 0.0
+    for pid in pids:
+        inside = [(t, c) for t, c in cpu.get(pid, []) if lo <= t <= hi]
+        if len(inside) < 2 or inside[-1][0] - inside[0][0] < 0.5:
+            return None
+        cores += (inside[-1][1] - inside[0][1]) / (inside[-1][0] - inside[0][0])
+    return 1e3 * cores / (res["ticks"] / res["wall_time_s"])
 
 
 def _cell(value: object, fmt: str) -> str:
@@ -272,6 +312,9 @@ def run_all(args: argparse.Namespace) -> tuple[list[dict], dict[str, float | str
             figures[f"{key}_sampled_pids"] = fig["sampled_pids"]
             if fig["agent_pss_mib"] is not None:
                 figures[f"{key}_agent_pss_mib"] = round(fig["agent_pss_mib"], 1)
+            for part in ("agent", "world"):
+                if (ms := fig[f"{part}_cpu_ms_per_tick"]) is not None:
+                    figures[f"{key}_{part}_cpu_ms_per_tick"] = round(ms, 2)
         z, i = (
             figures.get(f"zenoh_{robots}_ticks_per_s"),
             figures.get(f"inproc_{robots}_ticks_per_s"),
@@ -293,6 +336,7 @@ def report(
     head = (
         f"{'transport':<10}{'scenario':<20}{'N':>5}{'ticks':>7}{'ticks/s':>10}{'start-up s':>12}"
         f"{'procs':>7}{'pids':>6}{'peak PSS MiB':>14}{'agent PSS MiB':>15}"
+        f"{'agents CPU ms/tick':>20}{'world CPU ms/tick':>19}"
     )
     print(head)
     for fig in rows:
@@ -307,6 +351,8 @@ def report(
             f"{fig['ticks_per_s']:>10.1f}{fig['startup_s']:>12.2f}{fig['processes']:>7}"
             f"{fig['sampled_pids']:>6}{fig['pss_mib']:>14.1f}"
             f"{_cell(fig['agent_pss_mib'], '.1f'):>15}"
+            f"{_cell(fig['agent_cpu_ms_per_tick'], '.2f'):>20}"
+            f"{_cell(fig['world_cpu_ms_per_tick'], '.2f'):>19}"
         )
     for robots in args.robots:
         ratio = figures.get(f"inproc_over_zenoh_{robots}")
