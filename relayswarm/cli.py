@@ -281,9 +281,7 @@ def _run_inproc(sc, world_map, failures, out_dir: Path) -> dict:
 
 @app.command()
 def world(
-    scenario: Annotated[
-        str | None, typer.Option(help=f"{SCENARIOS_HELP} (default office)")
-    ] = None,
+    scenario: Annotated[str | None, typer.Option(help=f"{SCENARIOS_HELP} (default office)")] = None,
     map: MapOpt = None,
     robots: RobotsOpt = None,
     c: COpt = None,

@@ -116,7 +116,6 @@ def test_a_claim_the_world_answers_too_late_is_asked_again() -> None:
         world.close()
 
 
-
 @pytest.fixture
 def swarm() -> Iterator[Swarm]:
     s = Swarm(f"tcp/127.0.0.1:{free_tcp_port()}")
