@@ -64,6 +64,12 @@ class RobotConfig(_Frozen):
     spawn_spacing_m: float = Field(
         0.6, gt=0, le=50, description="minimum distance between robots at start"
     )
+    command_timeout_s: float = Field(
+        1.0,
+        gt=0,
+        le=60,
+        description="realtime: a base that has had no command for this long (wall clock) stops",
+    )
 
 
 class ControllerConfig(_Frozen):

@@ -357,7 +357,7 @@ def test_an_agent_restarted_after_a_crash_rejoins_and_a_failed_robot_stays_dead(
 # ------------------------------------------------------------------ lockstep never deadlocks
 
 
-def scenario_file(tmp_path: Path, name: str = "office_fast_timeout", **top: float) -> Path:
+def scenario_file(tmp_path: Path, name: str = "office_fast_timeout", **top: float | str) -> Path:
     """office.toml with top-level overrides (added before its first table)."""
     text = resources.files("relayswarm.scenarios").joinpath("office.toml").read_text()
     head, sep, rest = text.partition("\n[")
@@ -412,6 +412,59 @@ def test_a_frozen_robot_gets_a_bounded_wait_and_continues(tmp_path: Path, reaper
         f"ticks): late_commands={result['late_commands']} of {result['ticks']} ticks, "
         f"wall {result['wall_time_s']} s"
     )
+
+
+@pytest.mark.e2e
+def test_in_realtime_a_frozen_agents_robot_stops_by_itself(tmp_path: Path, reaper: list) -> None:
+    """A base that hears no command for robot.command_timeout_s stops (realtime).
+
+    The agent's own stale stop cannot help here: the agent is the one that went quiet.
+    """
+    k, run_id, factor = 2, "rtfrozen", 5.0
+    out = tmp_path / run_id
+    sc_path = scenario_file(tmp_path, "office_rt", mode='"realtime"', realtime_factor=factor)
+    sc = scen.load(str(sc_path))
+    assert sc.mode == "realtime" and sc.robot.command_timeout_s == 1.0
+    launcher = start_run(
+        tmp_path, reaper, "--scenario", str(sc_path), "--robots", "4", "--max-time", "1000",
+        "--seed", "3", "--run-id", run_id, "--out", str(out),
+    )  # fmt: skip
+    watch = watch_run(launcher, run_id)  # 1000 sim s = 200 s wall at most: the test ends it sooner
+    agent = None
+
+    def after(wall_s: float) -> float:
+        """Sim time once wall_s more seconds of the run have passed (states every 1 sim s)."""
+        t0 = watch.t()
+        return wait_for(lambda: (t := watch.t()) >= t0 + wall_s * factor and t, 60, "sim time")
+
+    def position() -> tuple[float, float, float]:
+        r = watch.robot(k)
+        assert r is not None
+        return (r.x, r.y, r.theta)
+
+    def driving() -> bool:
+        """Robot k moved between the last two world states, so it had a non-zero command."""
+        before, t0 = position(), watch.t()
+        wait_for(lambda: watch.t() > t0, 30, "the next world state")
+        return position() != before
+
+    try:
+        wait_for(lambda: watch.t() >= 5, 120, "sim time 5 s")
+        agent = wait_for(lambda: find_agent(launcher.pid, k), 30, f"robot {k}'s agent")
+        wait_for(driving, 120, f"robot {k} driving")
+        agent.send_signal(signal.SIGSTOP)
+        after(sc.robot.command_timeout_s + 0.5)  # the timeout, a tick, and the state's period
+        stopped = position()
+        after(1.0)
+        assert position() == stopped  # a whole wall second later, not a millimetre further
+        agent.send_signal(signal.SIGCONT)
+        wait_for(driving, 120, f"robot {k} driving again")
+    finally:
+        if agent is not None and agent.is_running():
+            agent.send_signal(signal.SIGCONT)
+        watch.close()
+        launcher.send_signal(signal.SIGTERM)  # the launcher stops every child, as on Ctrl-C
+    assert launcher.wait(timeout=60) == 130
 
 
 # ------------------------------------------------------------------ the robot's own safety

@@ -487,6 +487,10 @@ def test_realtime_survives_a_short_partition(net: Net) -> None:
     advanced = outcome.state_at(window[1])[2] - outcome.state_at(window[0])[2]
     assert advanced > 0.5 * PARTITION_S * REALTIME_FACTOR, outcome.states
     assert outcome.longest_stall_s() < PARTITION_S / 2
+    # cut off from their agents, the bases stop by themselves after robot.command_timeout_s
+    # (1 s of wall clock): nobody drives on at its last speed
+    still = outcome.moved_m(window[0] + 1.5, window[1])
+    assert still == 0.0
     _figures(
         "realtime partition",
         partition_s=round(window[1] - window[0], 2),
@@ -494,6 +498,7 @@ def test_realtime_survives_a_short_partition(net: Net) -> None:
         sim_s_during_partition=round(advanced, 1),
         longest_stall_s=round(outcome.longest_stall_s(), 3),
         moved_during_partition_m=round(outcome.moved_m(*window), 2),
+        moved_after_the_base_timeout_m=still,
         wall_time_s=r["wall_time_s"],
         initial_coverage_m2=r["initial_coverage_m2"],
         coverage_m2=r["coverage_m2"],

@@ -19,6 +19,7 @@ agents, which keep their tokens, claim their ids again from the new world.
 
 from __future__ import annotations
 
+import math
 import os
 import queue
 import signal
@@ -77,6 +78,7 @@ class WorldServer:
         self._entities: list[Any] = []
         self._sensor_pubs: dict[int, Any] = {}
         self._commands: dict[int, Command] = {}
+        self._command_wall: dict[int, float] = {}  # realtime: when each robot's last one came
         self._answered: dict[int, int] = {}  # robot -> the last tick it sent a command for
         self._rejoining: dict[int, float] = {}  # crashed robot -> when a new agent claimed it
         self._scheduled: dict[int, float] = {}  # --fail kills sent, not yet seen
@@ -304,11 +306,27 @@ class WorldServer:
             self._answered[rid] = max(self._answered.get(rid, -1), msg.tick)
         if tick is None:  # realtime: the latest command stands (a stale stop included)
             self._commands[rid] = msg
+            self._command_wall[rid] = time.monotonic()
         elif msg.tick == tick:
             # lockstep: the robot's first answer for this tick; a later one for the same tick
             # is a repeat or its stale stop while the world waited, and must not replace it
             self._commands.setdefault(rid, msg)
         # a command for an older tick is a late duplicate: not an error, just ignored
+
+    def _current_commands(self) -> dict[int, Command]:
+        """Realtime: each live robot's latest command, unless its base has timed out.
+
+        A robot base stops by itself when its brain has gone quiet for
+        ``robot.command_timeout_s``: the agent's own stale stop cannot reach the base across a
+        cut link, and without this a cut-off robot drove on at its last speed.
+        """
+        alive = self.episode.world.alive
+        oldest = time.monotonic() - self.episode.scenario.robot.command_timeout_s
+        return {
+            rid: c
+            for rid, c in self._commands.items()
+            if alive[rid] and self._command_wall.get(rid, -math.inf) >= oldest
+        }
 
     def _answered_t(self, rid: int) -> float | None:
         """Sim time of the last observation robot rid answered (None: none since it joined)."""
@@ -408,7 +426,7 @@ class WorldServer:
                 next_tick_wall += period
                 while (left := next_tick_wall - time.monotonic()) > 0:
                     self._drain(left, None)
-                commands = {rid: c for rid, c in self._commands.items() if world.alive[rid]}
+                commands = self._current_commands()
             world.step(commands)
             ep.after_step()
             self._serve_claims()
