@@ -20,6 +20,7 @@ import json
 import math
 import signal
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -582,6 +583,41 @@ def test_an_agent_without_observations_stops_and_then_carries_on(fake_world: Fak
         f"\nSTALE stale_after_s={stale}: zero-velocity command {stopped_after:.2f} s after the "
         f"last observation; {stats[0].stale_stops} stale stop(s), {stats[0].steps} steps"
     )
+
+
+_HOLDS_THE_LOCK = """
+import sys, threading, time
+from agent.runner import install_signal_handlers
+stop = threading.Event()
+install_signal_handlers(stop)
+with stop._cond:  # what Event.set() and wait() hold for a moment: here for a whole second
+    print("holding", flush=True)
+    time.sleep(1.0)
+stop.wait(30)
+print("stopped" if stop.is_set() else "not stopped", flush=True)
+"""
+
+
+def test_a_signal_that_lands_while_the_stop_events_lock_is_held_still_stops() -> None:
+    """The handler must not take the Event's lock: a world hung so, SIGTERMed twice in a row.
+
+    Python runs a signal handler between two bytecodes of the main thread, which here holds the
+    Event's (non-reentrant) lock; a handler calling ``stop.set()`` would wait for it forever.
+    """
+    child = subprocess.Popen(
+        [sys.executable, "-c", _HOLDS_THE_LOCK],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=Path(__file__).resolve().parents[1],
+    )
+    try:
+        assert child.stdout is not None and child.stdout.readline().strip() == "holding"
+        child.send_signal(signal.SIGTERM)
+        child.send_signal(signal.SIGINT)
+        out, _ = child.communicate(timeout=20)
+        assert out.strip() == "stopped" and child.returncode == 0
+    finally:
+        kill_tree(child)
 
 
 # ------------------------------------------------------------------ deaths, rejoins, checkpoints
