@@ -140,6 +140,23 @@ def systematic_resample_rows(weights: np.ndarray, offsets: np.ndarray) -> np.nda
     return np.minimum(flat.reshape(m, p) - rows * p, p - 1)
 
 
+def spread_rows(cloud: np.ndarray) -> np.ndarray:
+    """``cloud.std(axis=1)`` of an (m, P, 2) cloud, bit for bit, at about a third of the cost.
+
+    numpy's std sums along axis 1 one particle after another (that axis is not the innermost,
+    so there is no pairwise summation), two numbers per inner loop. Here each row's x and y are
+    made contiguous and summed by ``add.accumulate``, which adds in that same order in one tight
+    loop. The rest is std's own two-pass formula: mean, squared deviations, their mean, root.
+    ``tests/test_bearing.py`` checks the equality against ``np.std``.
+    """
+    n = cloud.shape[1]
+    rows = np.ascontiguousarray(cloud.transpose(0, 2, 1))  # (m, 2, P)
+    mean = np.add.accumulate(rows, axis=2)[..., -1:] / n
+    deviation = rows - mean
+    np.square(deviation, out=deviation)
+    return np.sqrt(np.add.accumulate(deviation, axis=2)[..., -1] / n)
+
+
 class ParticleBearings:
     """One particle filter per neighbour over its relative position, all vectorised together."""
 
@@ -220,13 +237,14 @@ class ParticleBearings:
         degenerate = np.flatnonzero(np.einsum("kp,kp->k", w, w) > 2.0 / p)
         if degenerate.size:
             idx = systematic_resample_rows(w[degenerate], self._rng.random(degenerate.size))
-            pos[degenerate] = pos[degenerate[:, None], idx]
-            spread = ROUGHENING * pos[degenerate].std(axis=1)  # (m, 2)
+            cloud = pos[degenerate[:, None], idx]  # the resampled rows, worked on as one copy
+            spread = ROUGHENING * spread_rows(cloud)  # (m, 2)
             jitter = self._rng.normal(0.0, 1.0, (degenerate.size, p, 2))
             jitter[..., 0] *= spread[:, 0:1]  # per axis, for the reason given above
             jitter[..., 1] *= spread[:, 1:2]
-            pos[degenerate] += jitter
-            pos[degenerate, : self._fresh] = self._ring(rssi[degenerate], self._fresh)
+            cloud += jitter
+            cloud[:, : self._fresh] = self._ring(rssi[degenerate], self._fresh)
+            pos[degenerate] = cloud
             w[degenerate] = 1.0 / p
         # bearing of the weighted mean position
         mean = np.einsum("kp,kpi->ki", w, pos)

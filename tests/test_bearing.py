@@ -17,6 +17,7 @@ from agent.bearing import (
     OracleBearings,
     ParticleBearings,
     make_estimator,
+    spread_rows,
     systematic_resample_rows,
 )
 from agent.controller import Controller
@@ -151,6 +152,17 @@ def test_systematic_resample_rows_matches_filterpy(monkeypatch: pytest.MonkeyPat
     for row in range(6):
         monkeypatch.setattr(fr, "random", lambda u=offsets[row]: u)
         np.testing.assert_array_equal(ours[row], fr.systematic_resample(weights[row]))
+
+
+def test_spread_rows_is_numpys_std_bit_for_bit() -> None:
+    """The filter's roughening uses spread_rows for np.std: any difference changes every run."""
+    rng = np.random.default_rng(11)
+    for _ in range(500):
+        m, p = int(rng.integers(1, 40)), int(rng.choice([8, 100, 128, 129, 1000]))
+        cloud = rng.normal(rng.uniform(-80, 80), 10 ** rng.uniform(-6, 4), (m, p, 2))
+        np.testing.assert_array_equal(spread_rows(cloud), cloud.std(axis=1))
+    same = np.full((3, 128, 2), 7.25)
+    np.testing.assert_array_equal(spread_rows(same), np.zeros((3, 2)))
 
 
 def test_oracle_error_matches_the_configured_noise() -> None:
