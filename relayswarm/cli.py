@@ -242,9 +242,13 @@ def _run_inproc(sc, world_map, failures, out_dir: Path) -> dict:
 
     from relayswarm.inproc import build_episode, run_inproc
     from relayswarm.report import finish, status_line
+    from worldserver.world import SpawnError
 
     t_launch = time.monotonic()
-    episode = build_episode(sc, world_map, failures)
+    try:
+        episode = build_episode(sc, world_map, failures)
+    except SpawnError as err:
+        raise _usage(str(err)) from None
     startup = time.monotonic() - t_launch
     console = Console(stderr=True)
     with Progress(

@@ -26,6 +26,7 @@ from relayswarm.report import finish
 from worldserver.episode import FailSpec
 from worldserver.maps import BUILTIN_MAPS, MapError, MapModel, load_map
 from worldserver.server import StartupError, WorldServer
+from worldserver.world import SpawnError
 
 CHECKPOINT = "checkpoint.json"
 CHECKPOINT_VERSION = 1
@@ -107,7 +108,11 @@ def serve(
     def say(message: str) -> None:
         print(f"[{time.monotonic() - started:7.2f} s] {message}", flush=True)
 
-    episode = build_episode(sc, world_map, failures)
+    try:
+        episode = build_episode(sc, world_map, failures)
+    except SpawnError as err:
+        print(f"error: {err}", flush=True)
+        return 2
     server = WorldServer(
         episode,
         run_id,

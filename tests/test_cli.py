@@ -73,6 +73,24 @@ def test_bad_maps_exit_2(tmp_path: Path) -> None:
     assert r.returncode == 2 and "JSON" in r.stderr
 
 
+def test_more_robots_than_the_spawn_holds_is_a_clear_error_in_both_transports(
+    tmp_path: Path,
+) -> None:
+    args = ("--scenario", "open", "--robots", "50", "--max-time", "1")
+    r = relayswarm("run", "--transport", "inproc", *args, "--out", str(tmp_path / "i"))
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip().splitlines() == [
+        "error: cannot place 50 robots in the spawn area of map 'open' (38.2 m^2) at least 1 m "
+        "apart, 0.3 m clear of walls and away from the base: only 31 fit (fewer robots or a "
+        "larger spawn)"
+    ]
+    # over zenoh the world process finds it: the launcher names the world and quotes it
+    r = relayswarm("run", *args, "--out", str(tmp_path / "z"))
+    assert r.returncode == 1, r.stderr
+    assert "the world server exited with status 2" in r.stderr
+    assert "cannot place 50 robots" in r.stderr and "Traceback" not in r.stderr
+
+
 def test_bad_scenario_file_exits_2(tmp_path: Path) -> None:
     f = tmp_path / "s.toml"
     f.write_text("robots = 3\n[controller]\nc = 0\n")

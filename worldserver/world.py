@@ -55,6 +55,11 @@ from worldserver.geometry import (
 )
 from worldserver.radio import Channel, Links
 
+
+class SpawnError(ValueError):
+    """The robots do not fit the map's spawn area: bad input (fewer robots or a larger spawn)."""
+
+
 CONTACT_TOL_M = 1e-9  # a final position this much inside a contact still counts as touching
 NEIGHBOUR_SKIN_M = 0.5  # candidate pairs are rebuilt only after some node moved half of this
 _SPAWN_BATCH = 64
@@ -158,7 +163,7 @@ class World:
                 if len(accepted) == self.n_robots:
                     break
         if len(accepted) < self.n_robots:
-            raise ValueError(
+            raise SpawnError(
                 f"cannot place {self.n_robots} robots in the spawn area of map {m.name!r} "
                 f"({spawn.area:.1f} m^2) at least {spacing:g} m apart, {r:g} m clear of walls and "
                 f"away from the base: only {len(accepted)} fit (fewer robots or a larger spawn)"
