@@ -14,9 +14,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import os
-import signal
 import threading
 import time
 from collections.abc import Callable
@@ -46,31 +43,6 @@ class Interruptible(Protocol):
     def read(self, timeout: float | None) -> Observation | None: ...
 
     def interrupt(self) -> None: ...
-
-
-def install_signal_handlers(stop: threading.Event) -> None:
-    """SIGINT and SIGTERM set ``stop``, by way of a pipe and a thread.
-
-    A handler that set the Event itself could deadlock: Python runs it between two bytecodes of
-    the main thread, which may hold the Event's lock just then. A world SIGTERMed twice in
-    quick succession hung inside ``Event.set()`` called from the first signal's handler.
-    Writing a byte to a pipe takes no lock, and the relay thread sets the Event.
-    """
-    wake_r, wake_w = os.pipe()
-    os.set_blocking(wake_w, False)
-
-    def relay() -> None:
-        os.read(wake_r, 1)
-        stop.set()
-
-    threading.Thread(target=relay, name="signal-relay", daemon=True).start()
-
-    def handler(signum: int, frame: object) -> None:
-        with contextlib.suppress(BlockingIOError):  # a byte is already waiting: enough
-            os.write(wake_w, b"\0")
-
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
 
 
 class StaleGuard:

@@ -121,7 +121,7 @@ def _usage(message: str) -> typer.Exit:
 
 
 def _stop_event() -> threading.Event:
-    from agent.runner import install_signal_handlers
+    from relayswarm.processes import install_signal_handlers
 
     stop = threading.Event()
     install_signal_handlers(stop)

@@ -1,4 +1,4 @@
-"""Child processes that never outlive their parent.
+"""Child processes that never outlive their parent, and stop cleanly on SIGINT/SIGTERM.
 
 Every world and agent process the launcher starts asks the kernel for SIGTERM when its parent
 dies (PR_SET_PDEATHSIG), so even a SIGKILLed launcher leaves no orphans; the launcher itself
@@ -19,6 +19,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -44,6 +45,31 @@ def die_with_parent() -> None:
         return
     if str(os.getppid()) != parent:  # the parent died before we asked
         os.kill(os.getpid(), signal.SIGTERM)
+
+
+def install_signal_handlers(stop: threading.Event) -> None:
+    """SIGINT and SIGTERM set ``stop``, by way of a pipe and a thread.
+
+    A handler that set the Event itself could deadlock: Python runs it between two bytecodes of
+    the main thread, which may hold the Event's lock just then. A world SIGTERMed twice in
+    quick succession hung inside ``Event.set()`` called from the first signal's handler.
+    Writing a byte to a pipe takes no lock, and the relay thread sets the Event.
+    """
+    wake_r, wake_w = os.pipe()
+    os.set_blocking(wake_w, False)
+
+    def relay() -> None:
+        os.read(wake_r, 1)
+        stop.set()
+
+    threading.Thread(target=relay, name="signal-relay", daemon=True).start()
+
+    def handler(signum: int, frame: object) -> None:
+        with contextlib.suppress(BlockingIOError):  # a byte is already waiting: enough
+            os.write(wake_w, b"\0")
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
 
 
 class ProcessHandle(Protocol):

@@ -370,8 +370,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     import zenoh
 
-    from agent.runner import install_signal_handlers
-    from relayswarm.processes import die_with_parent
+    from relayswarm.processes import die_with_parent, install_signal_handlers
     from relayswarm.router import serve
 
     die_with_parent()

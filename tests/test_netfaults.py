@@ -384,13 +384,16 @@ def _start_poses() -> dict[int, tuple[float, float]]:
 
 
 def _assert_deployed(result: dict[str, Any]) -> float:
-    """Coverage clearly above the start and the robots moved; return the coverage gain.
+    """Coverage above the start and the robots moved; return the coverage gain.
 
-    The in-process run of this seed gains 21 % by t = 40 s and realtime runs here gained
-    22-48 %; on a machine at load average 57 one gained 10 %: 5 % is the bar.
+    The in-process run of this seed gains 21 % by t = 40 s (26 % by 80 s). Realtime runs here
+    gained 22-48 % while a base drove on at its last command through every stall of the link.
+    Since bases stop after robot.command_timeout_s without a command (a TCP stall on the lossy
+    link lasts that long), they gain 2-35 % (1.024 in one CI run). So the bar is that coverage
+    grew, and the motion checks below say the swarm spread.
     """
     gain = result["coverage_m2"] / result["initial_coverage_m2"]
-    assert gain > 1.05, result["coverage_series"][-5:]
+    assert gain > 1.0, result["coverage_series"][-5:]
     start = _start_poses()
     moved = {r["id"]: math.dist((r["x"], r["y"]), start[r["id"]]) for r in result["robots_final"]}
     # the swarm spread out (one robot may stay by the base as the first link: robot 3 of this
