@@ -82,6 +82,18 @@ def test_dead_nodes_and_islands() -> None:
     assert not metrics.biconnected(_graph(1, []))
 
 
+def test_connected_fraction_is_the_graphs_on_random_link_matrices() -> None:
+    """The episode's per-second search gives what the networkx graph gives, node for node."""
+    rng = np.random.default_rng(8)
+    for _ in range(400):
+        n = int(rng.integers(1, 40))
+        link = rng.random((n, n)) < rng.uniform(0.0, 0.3)
+        alive = rng.random(n) < rng.uniform(0.3, 1.0)
+        routers = [int(i) for i in np.flatnonzero(alive) if i != 0]
+        expected = metrics.connected_to_base_fraction(metrics.link_graph(link, alive), routers)
+        assert metrics.connected_fraction(link, alive) == expected
+
+
 def test_deploy_time() -> None:
     t = [0, 10, 20, 30, 40, 50]
     c = [100, 300, 900, 960, 1010, 1000]

@@ -141,9 +141,7 @@ class Episode:
         coverage = metrics.coverage_m2(
             w.positions[alive], self.scenario.radio.range_m, self.map.boundary
         )
-        graph = metrics.link_graph(w.link_matrix(), w.alive)
-        robots_alive = [int(i) for i in alive if i != 0]
-        s = Sample(w.t, coverage, metrics.connected_to_base_fraction(graph, robots_alive))
+        s = Sample(w.t, coverage, metrics.connected_fraction(w.link_matrix(), w.alive))
         self.samples.append(s)
         if self._initial is None:
             self._initial = s
