@@ -344,11 +344,12 @@ def _same_run(net: Net, result: dict[str, Any], ref: subprocess.Popen[bytes], la
     assert result["coverage_m2"] == reference["coverage_m2"]
 
 
-def _scenario(tmp: Path, name: str, top: str = "", controller: str = "") -> Path:
-    """The built-in office scenario with extra top-level and [controller] lines, as a file."""
+def _scenario(tmp: Path, name: str, top: str = "", controller: str = "", robot: str = "") -> Path:
+    """The built-in office scenario with extra top-level, [robot] and [controller] lines."""
     office = (ROOT / "relayswarm" / "scenarios" / "office.toml").read_text()
-    assert "\n[controller]\n" in office
+    assert "\n[controller]\n" in office and "\n[robot]\n" in office
     text = top + office.replace("\n[controller]\n", f"\n[controller]\n{controller}", 1)
+    text = text.replace("\n[robot]\n", f"\n[robot]\n{robot}", 1)
     path = tmp / f"{name}.toml"
     path.write_text(text)
     return path
@@ -357,6 +358,23 @@ def _scenario(tmp: Path, name: str, top: str = "", controller: str = "") -> Path
 def _realtime(tmp: Path) -> Path:
     """Realtime, REALTIME_FACTOR x faster than the wall clock (40 simulated s in 8 s)."""
     return _scenario(tmp, "realtime", f'mode = "realtime"\nrealtime_factor = {REALTIME_FACTOR}\n')
+
+
+def _realtime_through_stalls(tmp: Path) -> Path:
+    """Realtime, and bases that drive on through the lossy link's TCP stalls.
+
+    With the default `robot.command_timeout_s` (1 s) a base stops when a stall holds its
+    commands that long. On this link that happens often enough that a 40 s run gained 0.91-1.31
+    in coverage (five runs) against 1.10-1.35 without it. This test is about the link, so its
+    bases wait 30 s. The base's own stop is tested by the partition test below and by
+    test_in_realtime_a_frozen_agents_robot_stops_by_itself.
+    """
+    return _scenario(
+        tmp,
+        "realtime_stalls",
+        f'mode = "realtime"\nrealtime_factor = {REALTIME_FACTOR}\n',
+        robot="command_timeout_s = 30.0\n",
+    )
 
 
 def _patient(tmp: Path) -> Path:
@@ -384,16 +402,13 @@ def _start_poses() -> dict[int, tuple[float, float]]:
 
 
 def _assert_deployed(result: dict[str, Any]) -> float:
-    """Coverage above the start and the robots moved; return the coverage gain.
+    """Coverage clearly above the start and the robots moved; return the coverage gain.
 
-    The in-process run of this seed gains 21 % by t = 40 s (26 % by 80 s). Realtime runs here
-    gained 22-48 % while a base drove on at its last command through every stall of the link.
-    Since bases stop after robot.command_timeout_s without a command (a TCP stall on the lossy
-    link lasts that long), they gain 2-35 % (1.024 in one CI run). So the bar is that coverage
-    grew, and the motion checks below say the swarm spread.
+    The in-process run of this seed gains 21 % by t = 40 s and realtime runs here gained
+    22-48 %; on a machine at load average 57 one gained 10 %: 5 % is the bar.
     """
     gain = result["coverage_m2"] / result["initial_coverage_m2"]
-    assert gain > 1.0, result["coverage_series"][-5:]
+    assert gain > 1.05, result["coverage_series"][-5:]
     start = _start_poses()
     moved = {r["id"]: math.dist((r["x"], r["y"]), start[r["id"]]) for r in result["robots_final"]}
     # the swarm spread out (one robot may stay by the base as the first link: robot 3 of this
@@ -415,7 +430,7 @@ def _figures(name: str, **figures: object) -> None:
 def test_realtime_over_a_lossy_delayed_link_still_deploys(net: Net) -> None:
     net.add_loss(LOSS)
     outcome, _ = net.run(
-        *("--scenario", str(_realtime(net.tmp)), "--max-time", str(REALTIME_MAX_T)),
+        *("--scenario", str(_realtime_through_stalls(net.tmp)), "--max-time", str(REALTIME_MAX_T)),
         delayed=True,
     )
     r = outcome.result
