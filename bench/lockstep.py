@@ -34,6 +34,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import IO
 
 import psutil
 from _common import cpus_poll_when_idle
@@ -53,6 +54,18 @@ def tree_env(spawner: bool = True) -> dict[str, str]:
     """The environment for a `relayswarm` subprocess: this source tree first on the path."""
     path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
     return os.environ | {"PYTHONPATH": path, "RELAYSWARM_SPAWNER": "1" if spawner else "0"}
+
+
+def launch(cmd: list[str], log: IO[bytes], spawner: bool) -> subprocess.Popen[bytes]:
+    """Start a `relayswarm` command from this tree, its output to `log`."""
+    return subprocess.Popen(
+        cmd,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        env=tree_env(spawner),
+        cwd=ROOT,
+    )
 
 
 def scenario_args(
@@ -155,14 +168,7 @@ def run_once(
     ]
     log = (out / "launcher.log").open("wb")
     t0 = time.perf_counter()
-    popen = subprocess.Popen(
-        cmd,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        stdin=subprocess.DEVNULL,
-        env=tree_env(spawner),
-        cwd=ROOT,
-    )
+    popen = launch(cmd, log, spawner)
     root = psutil.Process(popen.pid)
     peak_total = 0
     per_pid: dict[int, list[int]] = {}

@@ -26,11 +26,11 @@ from pathlib import Path
 
 import numpy as np
 import shapely
-from _common import ROOT, time_calls
+from _common import ROOT
 from shapely.geometry import Point, box
+from world_step import time_world
 
 from common import scenario as scen
-from common.messages import Command
 from worldserver.maps import MapModel, Solid, load_map
 from worldserver.world import World
 
@@ -65,15 +65,7 @@ def make_world(kind: str, n: int, seed: int = 1) -> World:
 
 
 def step_ms(kind: str, n: int, ticks: int) -> np.ndarray:
-    world = make_world(kind, n)
-    rng = np.random.default_rng(0)
-    v = world.scenario.robot.max_speed_mps
-
-    def one() -> None:
-        obs = world.observations()
-        world.step({rid: Command(rid, world.tick, v, float(rng.normal())) for rid in obs})
-
-    return time_calls(one, ticks, warmup=10) * 1e3
+    return time_world(make_world(kind, n), ticks) * 1e3
 
 
 def plot(medians: dict[str, dict[int, float]], path: Path) -> None:

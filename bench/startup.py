@@ -17,14 +17,13 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 import psutil
-from lockstep import ROOT, scenario_args, tree_env
+from lockstep import launch, scenario_args
 
 
 def run_once(robots: int, spawner: bool, timeout: float) -> dict[str, float]:
@@ -34,14 +33,7 @@ def run_once(robots: int, spawner: bool, timeout: float) -> dict[str, float]:
     cmd = [sys.executable, "-m", "relayswarm", "run", *scen, "--robots", str(robots)]
     cmd += ["--max-time", "0.4", "--out", str(out / "run")]
     log = (out / "launcher.log").open("wb")
-    popen = subprocess.Popen(
-        cmd,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        stdin=subprocess.DEVNULL,
-        env=tree_env(spawner),
-        cwd=ROOT,
-    )
+    popen = launch(cmd, log, spawner)
     root = psutil.Process(popen.pid)
     cpu: dict[int, float] = {}
     t0 = time.monotonic()

@@ -59,7 +59,11 @@ def _office_wide_spawn(world_map: MapModel) -> MapModel:
 
 
 def bench(kind: str, n: int, ticks: int) -> np.ndarray:
-    world = make_world(kind, n)
+    return time_world(make_world(kind, n), ticks)
+
+
+def time_world(world: World, ticks: int) -> np.ndarray:
+    """Seconds of each of `ticks` observations() + step(), every robot driving at full speed."""
     rng = np.random.default_rng(0)
     v = world.scenario.robot.max_speed_mps
 
