@@ -8,6 +8,8 @@
   zenoh's ``recv()``, which has no timeout: one thread hand-off less per tick).
 - The world's clock going back to tick 0 is a new run: the controller starts over. Going back
   to a later tick is a world resumed from its checkpoint: the controller carries on.
+- A driver whose ``ended`` attribute is set (the sim driver: the world's Control, a ``--fail``
+  or the run's end) ends the loop at its next empty read.
 - SIGINT/SIGTERM end the loop promptly (the watchdog interrupts a blocked read); the driver
   is closed on every way out.
 """
@@ -127,6 +129,8 @@ def run(driver: Driver, stop: threading.Event, poll_s: float = 0.1) -> RunnerSta
         while not stop.is_set():
             obs = read()
             if obs is None:
+                if getattr(driver, "ended", None) is not None:
+                    break
                 continue
             guard.saw(obs.tick)
             if obs.tick == last_tick and last_cmd is not None:

@@ -39,6 +39,11 @@ def alive(run: str, robot_id: int) -> str:
     return f"{PREFIX}/{run}/robot/{robot_id}/alive"
 
 
+def control(run: str, robot_id: int) -> str:
+    """World -> that robot only: its end of life (a `--fail`) or the run's end."""
+    return f"{PREFIX}/{run}/robot/{robot_id}/control"
+
+
 def world_state(run: str) -> str:
     """World -> observers."""
     return f"{PREFIX}/{run}/world/state"
@@ -74,6 +79,19 @@ def claim_robot_id_of(key: str) -> int | None:
     return value if value >= 1 and parts[4] == str(value) else None
 
 
+def all_sensors(run: str) -> str:
+    return f"{PREFIX}/{run}/robot/*/sensors"
+
+
+def all_control(run: str) -> str:
+    return f"{PREFIX}/{run}/robot/*/control"
+
+
+def everything(run: str) -> str:
+    """Every key of one run."""
+    return f"{PREFIX}/{run}/**"
+
+
 def all_cmds(run: str) -> str:
     return f"{PREFIX}/{run}/robot/*/cmd"
 
@@ -102,3 +120,12 @@ def robot_id_of(key: str) -> int | None:
 def world_alive(run: str) -> str:
     """Liveliness token the world server holds while it is up."""
     return f"{PREFIX}/{run}/world/alive"
+
+
+def driver_owner(topic: str) -> str:
+    """Liveliness token a hardware driver holds while it drives the robot behind ``topic``.
+
+    It belongs to the robot (its ROS ``cmd_vel`` key), not to a run: one agent per robot, whatever
+    run it is in. The topic's other characters become ``_`` (a key chunk takes no ``*$?#/``).
+    """
+    return f"{PREFIX}/driver/" + re.sub(r"[^A-Za-z0-9_-]", "_", topic)

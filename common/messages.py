@@ -21,6 +21,7 @@ MAX_RAYS = 360
 MAX_NEIGHBOURS = 4096
 MAX_ROBOT_ID = 65535
 BEHAVIOUR_SETS = ("BS0", "BS1", "BS2")
+END_REASONS = ("failed", "finished")  # Control.reason: this robot's hardware died; the run ended
 
 
 class WireError(ValueError):
@@ -90,8 +91,18 @@ class Claim:
     controller: dict[str, Any]
 
 
-Message = Observation | Command | Telemetry | WorldState | Claim
-M = TypeVar("M", Observation, Command, Telemetry, WorldState, Claim)
+@dataclass(frozen=True, slots=True)
+class Control:
+    """The world to one robot: stop for good. ``failed``: a `--fail` killed its hardware at
+    sim time ``t``; ``finished``: the run ended at ``t``. Either way the agent exits."""
+
+    robot: int
+    reason: str
+    t: float
+
+
+Message = Observation | Command | Telemetry | WorldState | Claim | Control
+M = TypeVar("M", Observation, Command, Telemetry, WorldState, Claim, Control)
 
 
 # ---------------------------------------------------------------- encoding
@@ -179,6 +190,8 @@ def encode(msg: Message) -> bytes:
                 "controller": msg.controller,
             },
         )
+    if isinstance(msg, Control):
+        return _pack("control", {"robot": msg.robot, "reason": msg.reason, "t": float(msg.t)})
     raise TypeError(f"not a relayswarm message: {type(msg).__name__}")
 
 
@@ -368,12 +381,20 @@ def _decode_claim(b: dict[str, Any]) -> Claim:
     )
 
 
+def _decode_control(b: dict[str, Any]) -> Control:
+    reason = _str(b, "reason")
+    if reason not in END_REASONS:
+        raise WireError(f"field 'reason'={reason!r} is not one of {END_REASONS}")
+    return Control(robot=_int(b, "robot", 1, MAX_ROBOT_ID), reason=reason, t=_float(b, "t", 0.0))
+
+
 _DECODERS = {
     "obs": (Observation, _decode_observation),
     "cmd": (Command, _decode_command),
     "tel": (Telemetry, _decode_telemetry),
     "state": (WorldState, _decode_state),
     "claim": (Claim, _decode_claim),
+    "control": (Control, _decode_control),
 }
 
 

@@ -204,10 +204,12 @@ def run(
             from relayswarm.secure import check_run_options
 
             check_run_options(transport.value, listen or (), connect or (), certs, sc.robots)
+        from relayswarm.worldproc import check_fit, prepare_out
+
+        check_fit(sc, world_map, failures)  # before any process starts, on either transport
+        out_dir = prepare_out(out or _default_out(scenario, sc.seed))
     except (UsageError, ValueError) as err:
         raise _usage(str(err)) from None
-    out_dir = out or _default_out(scenario, sc.seed)
-    out_dir.mkdir(parents=True, exist_ok=True)
     from relayswarm.report import print_summary
 
     if transport is Transport.inproc:
@@ -229,7 +231,7 @@ def run(
             )
         except RunFailed as err:
             typer.echo(f"error: {err}", err=True)
-            raise typer.Exit(1) from None
+            raise typer.Exit(err.status) from None
         except KeyboardInterrupt:
             typer.echo("interrupted: every child process was stopped", err=True)
             raise typer.Exit(130) from None
@@ -313,7 +315,10 @@ def world(
     wait_timeout: Annotated[float, typer.Option(help="seconds to wait for the robots")] = 120.0,
     out: Annotated[
         Path | None,
-        typer.Option(help="where result.json, final.png and checkpoint.json go (runs/world)"),
+        typer.Option(
+            help="where result.json, final.png and checkpoint.json go (default: a new folder "
+            "under ./runs/)"
+        ),
     ] = None,
     checkpoint_every: Annotated[
         float,
@@ -399,12 +404,15 @@ def world(
         run_id = keys.check_run_id(
             run_id or (checkpoint.run_id if checkpoint is not None else "default")
         )
+        from relayswarm.worldproc import check_fit, prepare_out
+
+        check_fit(sc, world_map, failures)
+        out_dir = prepare_out(out or resume or _default_out(f"world-{sc.name}", sc.seed))
     except (UsageError, ValueError) as err:
         raise _usage(str(err)) from None
     from relayswarm.worldproc import serve
 
     stop = _stop_event()
-    out_dir = out or resume or Path("runs/world")
     code = serve(
         sc,
         world_map,
@@ -504,6 +512,9 @@ def agent(
         f"{stats.rejected} rejected, "
         f"{driver.world_losses} world losses, {driver.reclaims} claims again"
     )
+    from agent.drivers.sim import end_status
+
+    raise typer.Exit(end_status(driver.ended))
 
 
 def _agent_hardware(name: str, config: Path | None) -> None:

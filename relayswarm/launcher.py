@@ -30,11 +30,11 @@ from common import keys
 from common.messages import WireError, WorldState, decode
 from common.scenario import Scenario
 from common.zenoh_config import ZenohSettings, free_tcp_port
-from relayswarm.processes import ProcessGroup
+from relayswarm.processes import LAUNCHED_AT_ENV, ProcessGroup
 from relayswarm.report import status_line
 from relayswarm.runconfig import RunOptions
 
-LAUNCHED_AT_ENV = "RELAYSWARM_LAUNCHED_AT"
+__all__ = ["LAUNCHED_AT_ENV", "SPAWNER_ENV", "RunFailed", "run_zenoh"]
 SPAWNER_ENV = "RELAYSWARM_SPAWNER"  # "0": one fresh interpreter per agent, no spawner
 
 
@@ -44,7 +44,22 @@ def use_spawner() -> bool:
 
 
 class RunFailed(RuntimeError):
-    """A child process failed: the message says which and quotes its log."""
+    """A child process failed: the message says which and quotes its log.
+
+    ``status``: the exit status the command gives, 2 when the world refused its input (it exits
+    2 on bad input too), else 1 (an internal failure).
+    """
+
+    def __init__(self, message: str, status: int = 1) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+def _world_exited(world_proc: Any, world_log: Path) -> RunFailed:
+    code = world_proc.returncode
+    return RunFailed(
+        f"the world server exited with status {code}:\n{_tail(world_log)}", 2 if code == 2 else 1
+    )
 
 
 def _tail(path: Path, lines: int = 15) -> str:
@@ -63,9 +78,7 @@ def _open_client(
     deadline = time.monotonic() + timeout_s
     while True:
         if world_proc.poll() is not None:
-            raise RunFailed(
-                f"the world server exited with status {world_proc.returncode}:\n{_tail(world_log)}"
-            )
+            raise _world_exited(world_proc, world_log)
         try:
             return zenoh.open(settings.to_config())
         except zenoh.ZError:
@@ -82,9 +95,7 @@ def _wait_world_token(
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if world_proc.poll() is not None:
-            raise RunFailed(
-                f"the world server exited with status {world_proc.returncode}:\n{_tail(world_log)}"
-            )
+            raise _world_exited(world_proc, world_log)
         if any(
             r.ok is not None
             for r in session.liveliness().get(keys.world_alive(run_id), timeout=1.0)
@@ -161,12 +172,13 @@ def run_zenoh(
         sub = session.declare_subscriber(
             keys.world_state(run_id), lambda s: states.put(s.payload.to_bytes())
         )
-        _follow(world, group, states, scenario, console)
+        from relayswarm.runconfig import parse_fail
+
+        failed = frozenset(parse_fail(f, scenario.robots).robot_id for f in opts.fail)
+        _follow(world, group, states, scenario, console, failed)
         sub.undeclare()
         if world.proc.returncode != 0:
-            raise RunFailed(
-                f"the world server exited with status {world.proc.returncode}:\n{_tail(world.log)}"
-            )
+            raise _world_exited(world.proc, world.log)
         result_path = out_dir / "result.json"
         result = json.loads(result_path.read_text())
         result["processes"] = group.records()
@@ -188,8 +200,14 @@ def _follow(
     states: queue.SimpleQueue[bytes],
     sc: Scenario,
     console: Console,
+    failed: frozenset[int] = frozenset(),
 ) -> None:
-    """Show progress until the world process exits; note agents that die on their own."""
+    """Show progress until the world process exits; note agents that die on their own.
+
+    A robot in ``failed`` (a ``--fail``) that the world reports dead is hardware gone: the
+    world has told its agent to exit, and its process, our own child, is SIGKILLed here too
+    by the pid we hold (never a pid from the wire).
+    """
     reported_dead: set[int] = set()
     started = False
     interactive = console.is_terminal
@@ -222,6 +240,10 @@ def _follow(
                     last_print = time.monotonic()
             if state is not None:
                 started = True
+                dead = {r.id for r in state.robots if not r.alive} & failed
+                for c in group.children:
+                    if c.role == "agent" and c.robot_id in dead and c.proc.poll() is None:
+                        c.proc.kill()
             for c in group.children:
                 if c.role == "agent" and c.proc.poll() is not None and not started:
                     raise RunFailed(

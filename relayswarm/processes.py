@@ -15,8 +15,10 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import math
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -29,22 +31,53 @@ from typing import TYPE_CHECKING, Protocol
 if TYPE_CHECKING:
     from relayswarm.spawner import AgentSpawner
 
-PARENT_ENV = "RELAYSWARM_PARENT_PID"
+PARENT_ENV = "RELAYSWARM_PARENT_PID"  # the launcher's pid, set on the processes it starts
+LAUNCHED_AT_ENV = "RELAYSWARM_LAUNCHED_AT"  # the launcher's time.time() at launch (the world's)
 _PR_SET_PDEATHSIG = 1
+_launcher_pid: int | None = None  # set by die_with_parent() when our parent is that launcher
 
 
 def die_with_parent() -> None:
-    """Called early in a child: exit (SIGTERM) when the launcher that started us goes away."""
-    parent = os.environ.get(PARENT_ENV)
-    if not parent or not sys.platform.startswith("linux"):
+    """Called early in a child: exit (SIGTERM) when the launcher that started us goes away.
+
+    ``RELAYSWARM_PARENT_PID`` is only a claim: it counts when it names this process's parent.
+    Inherited by accident (a shell or a grandchild of a launcher, a container's environment)
+    it names someone else, and is ignored; nothing an environment carries can stop a command.
+    The parent is checked again after asking the kernel: if it changed in between, the launcher
+    died just then, and we go with a message.
+    """
+    global _launcher_pid
+    parent = os.environ.get(PARENT_ENV, "")
+    if not parent.isascii() or not parent.isdigit() or not sys.platform.startswith("linux"):
+        return
+    if os.getppid() != int(parent):  # not started by that launcher: not ours to follow
         return
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
     except OSError:
         return
-    if str(os.getppid()) != parent:  # the parent died before we asked
+    if os.getppid() != int(parent):  # the launcher died while we asked
+        print(f"relayswarm: the launcher (pid {parent}) has gone: stopping", file=sys.stderr)
         os.kill(os.getpid(), signal.SIGTERM)
+        return
+    _launcher_pid = int(parent)
+
+
+def launched_at() -> float | None:
+    """When the launcher that started this process launched the run (``startup_s``), if one did.
+
+    ``RELAYSWARM_LAUNCHED_AT`` counts only in a process whose parent is the launcher that
+    ``RELAYSWARM_PARENT_PID`` names, and only as a finite time not after now; else None.
+    """
+    raw = os.environ.get(LAUNCHED_AT_ENV)
+    if _launcher_pid is None or raw is None:
+        return None
+    try:
+        value = float(raw)
+    except ValueError:
+        return None
+    return value if math.isfinite(value) and value <= time.time() else None
 
 
 def install_signal_handlers(stop: threading.Event) -> None:
@@ -203,4 +236,9 @@ class ProcessGroup:
                 self._subreaper = False
 
     def records(self) -> list[dict[str, object]]:
-        return [{"role": c.role, "robot_id": c.robot_id, "pid": c.pid} for c in self.children]
+        """result.json's ``processes``: every child, its pid beside this host's name."""
+        host = socket.gethostname()
+        return [
+            {"role": c.role, "robot_id": c.robot_id, "pid": c.pid, "host": host}
+            for c in self.children
+        ]

@@ -66,11 +66,10 @@ class Grant:
 
 def robot_grants(run: str, k: int) -> list[Grant]:
     """Exactly what robot K's agent needs, and nothing about any other robot."""
-    p = f"{keys.PREFIX}/{run}"
     return [
         Grant(INGRESS, ("put",), (keys.cmd(run, k), keys.telemetry(run, k))),
-        Grant(INGRESS, ("declare_subscriber",), (keys.sensors(run, k),)),
-        Grant(EGRESS, ("put",), (keys.sensors(run, k),)),
+        Grant(INGRESS, ("declare_subscriber",), (keys.sensors(run, k), keys.control(run, k))),
+        Grant(EGRESS, ("put",), (keys.sensors(run, k), keys.control(run, k))),
         Grant(INGRESS, ("liveliness_token",), (keys.alive(run, k),)),
         # its own claim key only: the any-id key would let it ask for (and hold) another's id
         Grant(INGRESS, ("query",), (keys.world_claim_robot(run, k),)),
@@ -84,17 +83,17 @@ def robot_grants(run: str, k: int) -> list[Grant]:
         Grant(EGRESS, ("liveliness_token",), (keys.world_alive(run),)),
         # Declarations of the world's and operator's subscribers/queryable (no data): a client
         # only sends a put or a query once it knows someone matches it.
-        Grant(EGRESS, ("declare_subscriber",), (f"{p}/robot/*/cmd", f"{p}/robot/*/telemetry")),
+        Grant(EGRESS, ("declare_subscriber",), (keys.all_cmds(run), keys.all_telemetry(run))),
         Grant(EGRESS, ("declare_queryable",), (keys.world_claims(run),)),
     ]
 
 
 def world_grants(run: str) -> list[Grant]:
     """The simulator: the only source of sensor readings, the sink of every command."""
-    p = f"{keys.PREFIX}/{run}"
     robot_keys = (keys.all_cmds(run), keys.all_telemetry(run))
+    world_out = (keys.all_sensors(run), keys.all_control(run))  # to each robot its own
     return [
-        Grant(INGRESS, ("put",), (f"{p}/robot/*/sensors", keys.world_state(run))),
+        Grant(INGRESS, ("put",), (*world_out, keys.world_state(run))),
         Grant(INGRESS, ("declare_subscriber",), robot_keys),
         Grant(EGRESS, ("put",), robot_keys),
         Grant(
@@ -108,18 +107,19 @@ def world_grants(run: str) -> list[Grant]:
             (keys.world_claim(run), keys.world_claims(run)),
         ),
         Grant(EGRESS, ("query",), (keys.world_claim(run), keys.world_claims(run))),
-        Grant(EGRESS, ("declare_subscriber",), (f"{p}/robot/*/sensors", keys.world_state(run))),
+        Grant(EGRESS, ("declare_subscriber",), (*world_out, keys.world_state(run))),
     ]
 
 
 def operator_grants(run: str) -> list[Grant]:
     """Read-only: progress, telemetry and who is alive; no command, no sensor reading."""
-    p = f"{keys.PREFIX}/{run}"
     watched = (keys.world_state(run), keys.all_telemetry(run))
     return [
         Grant(INGRESS, ("declare_subscriber",), watched),
         Grant(EGRESS, ("put",), watched),
-        Grant(INGRESS, ("declare_liveliness_subscriber", "liveliness_query"), (f"{p}/**",)),
+        Grant(
+            INGRESS, ("declare_liveliness_subscriber", "liveliness_query"), (keys.everything(run),)
+        ),
         Grant(EGRESS, ("liveliness_token",), (keys.world_alive(run), keys.all_alive(run))),
     ]
 

@@ -86,6 +86,30 @@ def load_checkpoint(directory: Path) -> Checkpoint:
     return Checkpoint(path, sc, world_map, run_id, state, tick, alive)
 
 
+def check_fit(sc: Scenario, world_map: MapModel, failures: list[FailSpec]) -> None:
+    """The robots fit the map's spawn area (SpawnError, bad input), before any process starts."""
+    build_episode(sc, world_map, failures)
+
+
+def prepare_out(path: Path) -> Path:
+    """Make the output folder now, before any process starts; ValueError naming what is wrong."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / f".write-test-{os.getpid()}"
+        probe.touch()
+        probe.unlink()
+    except OSError as err:
+        raise ValueError(f"--out {str(path)!r}: {err.strerror or err}") from None
+    return path
+
+
+def _process_start() -> float:
+    """This process's own start (time.time() clock): startup_s when no launcher says better."""
+    import psutil
+
+    return psutil.Process().create_time()
+
+
 def serve(
     sc: Scenario,
     world_map: MapModel,
@@ -100,9 +124,9 @@ def serve(
     resume: Checkpoint | None = None,
 ) -> int:
     """Run the world (from `resume` if given) and write result.json; the exit status."""
-    from relayswarm.launcher import LAUNCHED_AT_ENV
+    from relayswarm.processes import launched_at as launcher_time
 
-    launched_at = float(os.environ.get(LAUNCHED_AT_ENV, time.time()))
+    launched_at = launcher_time() or _process_start()
     started = time.monotonic()
 
     def say(message: str) -> None:
@@ -153,10 +177,7 @@ def serve(
         t0 = time.monotonic()
         server.run()
         wall = time.monotonic() - t0
-        processes = [{"role": "world", "robot_id": None, "pid": os.getpid()}] + [
-            {"role": "agent", "robot_id": rid, "pid": r.pid}
-            for rid, r in sorted(server.robots.items())
-        ]
+        processes = server.processes()
         result = finish(
             episode,
             out_dir,
@@ -174,6 +195,8 @@ def serve(
             f"finished at t={result['sim_time_s']} s, coverage {result['coverage_m2']} m²",
             flush=True,
         )
+        if episode.finished():  # the agents end with the run (not with a stop: it may resume)
+            server.announce_end()
         return 0
     finally:
         token.undeclare()

@@ -1,8 +1,8 @@
 """Faults: robots that die, robots that freeze, a world that goes quiet or dies.
 
-- The most central robot after deployment is SIGKILLed with `--fail K@T0`; the world notices
-  through zenoh liveliness, marks it dead and the run goes on (figures printed for
-  docs/reliability.md).
+- The most central robot after deployment fails with `--fail K@T0`: the world marks it dead at
+  T0, tells its agent to exit (status 3) and the launcher kills its own child too; the run goes
+  on (figures printed for docs/reliability.md).
 - A robot whose process dies on its own (SIGKILLed by the test, no `--fail`) is handled the
   same way; an agent started again for it (same id, or same name) takes it back and it moves
   on from where it stopped; a `--fail` robot stays dead.
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import signal
 import subprocess
 import sys
@@ -190,7 +191,7 @@ def test_the_most_central_robot_is_killed_and_the_run_goes_on(tmp_path: Path) ->
     f = result["failures"][0]
     assert f["robot_id"] == k and f["t"] == pytest.approx(T0)
     assert f["cause"] == "fail" and f["rejoined_at_s"] is None
-    # it answered tick T0 - dt; the world saw its token go before stepping on from T0
+    # it answered tick T0 - dt; the world failed it before stepping on from T0
     assert f["last_answered_s"] == pytest.approx(T0 - result["dt_s"])
     assert f["detected_after_s"] == pytest.approx(result["dt_s"])
     assert result["sim_time_s"] == pytest.approx(T_END)  # the run went on to the end
@@ -198,8 +199,8 @@ def test_the_most_central_robot_is_killed_and_the_run_goes_on(tmp_path: Path) ->
     final = {row["id"]: row for row in result["robots_final"]}
     assert final[k]["alive"] is False and final[k]["behaviour_set"] == "dead"
     assert all(final[i]["alive"] for i in final if i != k)
-    # K's process is gone: SIGKILLed by the world (the launcher saw it exit with -9)
-    assert f"robot {k}'s process exited (status -9)" in r.stderr
+    # K's process is gone: told by the world (status 3), or SIGKILLed by the launcher (-9)
+    assert re.search(rf"robot {k}'s process exited \(status (3|-9)\)", r.stderr), r.stderr[-3000:]
     pid = next(p["pid"] for p in result["processes"] if p["robot_id"] == k)
     assert not psutil.pid_exists(pid) or psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
     # the same failure in the in-process transport gives the same run: the kill is handled
@@ -329,7 +330,8 @@ def test_an_agent_restarted_after_a_crash_rejoins_and_a_failed_robot_stays_dead(
         assert again2.returncode == 1
         assert "robot 2 was killed by --fail in this run" in again2.stderr
         assert launcher.wait(timeout=900) == 0, (tmp_path / "launcher.err").read_text()[-3000:]
-        assert new3.poll() is None and new4.poll() is None  # they drove to the end
+        # they drove to the end, and ended with the run
+        assert new3.wait(timeout=30) == 0 and new4.wait(timeout=30) == 0
     finally:
         watch.close()
     result = read_result(out)

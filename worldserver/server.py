@@ -12,9 +12,14 @@ unexpected is counted in ``rejected_messages`` and dropped.
 
 Robots come and go: a robot whose agent process dies (its liveliness token goes) is marked
 dead; if it died on its own (not by ``--fail``) a restarted agent may claim it again and the
-robot carries on from where it stopped, at the next tick boundary. ``snapshot``/``restore`` and
-the ``checkpoint`` hook let a world killed mid-run be restarted from its last checkpoint; the
-agents, which keep their tokens, claim their ids again from the new world.
+robot carries on from where it stopped, at the next tick boundary. ``--fail K@T`` is a hardware
+failure inside the world (DESIGN section 3): at T robot K's body stops, its radio goes silent,
+its commands are ignored, and a :class:`Control` ``failed`` on its own control key tells its
+agent to exit; no pid from the wire is ever signalled (on another host it is another process).
+A finished run sends every robot a ``finished`` Control, so agents end with the run.
+``snapshot``/``restore`` and the ``checkpoint`` hook let a world killed mid-run be restarted
+from its last checkpoint; the agents, which keep their tokens, claim their ids again from the
+new world.
 """
 
 from __future__ import annotations
@@ -22,19 +27,29 @@ from __future__ import annotations
 import math
 import os
 import queue
-import signal
+import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 from common import keys
-from common.messages import Claim, Command, Telemetry, WireError, WorldState, decode, encode
+from common.messages import (
+    Claim,
+    Command,
+    Control,
+    Telemetry,
+    WireError,
+    WorldState,
+    decode,
+    encode,
+)
 from common.zenoh_config import ZenohSettings
 from worldserver.episode import Episode
 
 RESEND_S = 0.5
 STATE_EVERY_S = 1.0  # simulated seconds between world-state messages
+END_WAIT_S = 5.0  # wall seconds a finished world waits for its agents' tokens to go
 
 
 class StartupError(RuntimeError):
@@ -44,12 +59,13 @@ class StartupError(RuntimeError):
 @dataclass
 class _Robot:
     claimed_at: float
-    pid: int | None = None
+    pid: int | None = None  # as the claimant reported it: meaningful on its host only, never used
     present: bool = False
     name: str | None = None  # the claimant's stable identity (its host name by default)
     seen: bool = False  # its liveliness token has appeared since the claim
     nonce: str | None = None  # the claim's own token: the same claim retried gets the same id
     zid: str | None = None  # the claimant's zenoh session: the same session again is the same agent
+    host: str | None = None  # the claimant's host name, as it reported it
 
     @property
     def claimed(self) -> bool:
@@ -81,7 +97,8 @@ class WorldServer:
         self._command_wall: dict[int, float] = {}  # realtime: when each robot's last one came
         self._answered: dict[int, int] = {}  # robot -> the last tick it sent a command for
         self._rejoining: dict[int, float] = {}  # crashed robot -> when a new agent claimed it
-        self._scheduled: dict[int, float] = {}  # --fail kills sent, not yet seen
+        self._ended: dict[int, Control] = {}  # robot -> the Control its agent must exit on
+        self._ended_sent = 0.0  # when the pending Controls were last (re-)sent
         self.tick0_wall: float | None = None
 
     # ------------------------------------------------------------ lifecycle
@@ -116,9 +133,13 @@ class WorldServer:
             "congestion_control": zenoh.CongestionControl.BLOCK,
             "reliability": zenoh.Reliability.RELIABLE,
         }
+        self._control_pubs: dict[int, Any] = {}
         for rid in self.episode.world.robot_ids:
             self._sensor_pubs[rid] = s.declare_publisher(keys.sensors(self.run_id, rid), **reliable)
-        self._entities += list(self._sensor_pubs.values())
+            self._control_pubs[rid] = s.declare_publisher(
+                keys.control(self.run_id, rid), **reliable
+            )
+        self._entities += [*self._sensor_pubs.values(), *self._control_pubs.values()]
 
     def close(self) -> None:
         if self._session is None:
@@ -148,18 +169,23 @@ class WorldServer:
     def _claim(self, query: Any, per_robot: bool) -> None:
         """One claim: `world/claim/K` for robot K, or `world/claim` for any free id.
 
-        Parameters ``pid``; optional ``name``, ``nonce``, ``zid`` (and ``id`` on the any-id
-        key, the old form). ``name`` is the agent's stable identity (its host name unless
-        given): the world remembers which ids each name held, so an agent that restarts gets
-        its old id back when that id is free. ``nonce`` is one claim's own token: an agent that
-        retries because a reply was late gets the id it was already given, not a second one.
+        Parameters ``pid``; optional ``name``, ``nonce``, ``zid``, ``host`` (and ``id`` on the
+        any-id key, the old form). ``pid`` and ``host`` are only recorded (result.json's
+        ``processes``): a pid names a process on the claimant's host, never signalled here.
+        ``name`` is the agent's stable identity (its host name unless given): the world remembers
+        which ids each name held, so an agent that restarts gets its old id back when that id is
+        free. ``nonce`` is one claim's own token: an agent that retries because a reply was late
+        gets the id it was already given, not a second one.
         ``zid`` is the agent's zenoh session: after a world restart the same session claims
         its id again although its token never went.
         """
         params = query.parameters
-        pid, name, nonce, zid = (params.get(k) for k in ("pid", "name", "nonce", "zid"))
+        pid, name, nonce, zid, host = (
+            params.get(k) for k in ("pid", "name", "nonce", "zid", "host")
+        )
         try:
-            for label, v in (("agent name", name), ("claim nonce", nonce), ("session id", zid)):
+            labelled = (("agent name", name), ("claim nonce", nonce), ("session id", zid))
+            for label, v in (*labelled, ("host name", host)):
                 if v is not None and not (0 < len(v) <= 64 and v.isprintable()):
                     raise ValueError(f"{label} {v!r} must be 1-64 printable characters")
             wanted = params.get("id")
@@ -177,13 +203,13 @@ class WorldServer:
         now = time.monotonic()
         old = self.robots.get(rid)
         present = old is not None and old.present
-        ipid = int(pid) if pid and pid.isdigit() else None
+        ipid = int(pid) if pid and pid.isascii() and pid.isdigit() and len(pid) < 12 else None
         self.robots[rid] = _Robot(
-            now, ipid, present=present, name=name, seen=present, nonce=nonce, zid=zid
+            now, ipid, present=present, name=name, seen=present, nonce=nonce, zid=zid, host=host
         )
         if not self.episode.world.alive[rid]:
             self._rejoining[rid] = now  # revived once its new token shows up
-        self.log(f"robot {rid} claimed by pid {ipid} (name {name})")
+        self.log(f"robot {rid} claimed by pid {ipid} on {host} (name {name})")
         sc = self.episode.scenario
         claim = Claim(rid, sc.seed, sc.dt_s, sc.controller.model_dump(mode="json"))
         query.reply(query.key_expr, encode(claim))
@@ -288,7 +314,7 @@ class WorldServer:
             else:
                 robot.present = False
                 if self.tick0_wall is not None and ep.world.alive[rid]:
-                    ep.robot_died(rid, self._scheduled.pop(rid, None), self._answered_t(rid))
+                    ep.robot_died(rid, None, self._answered_t(rid))
                     self.log(f"robot {rid} lost at t={ep.world.t:.1f} s")
             return
         try:
@@ -301,6 +327,8 @@ class WorldServer:
             return
         if isinstance(msg, Telemetry):
             ep.behaviour_sets[rid] = msg.behaviour_set
+            return
+        if not ep.world.alive[rid]:  # a dead robot's motors do not listen
             return
         if msg.tick <= ep.world.tick:  # it answered that tick: alive then
             self._answered[rid] = max(self._answered.get(rid, -1), msg.tick)
@@ -370,25 +398,51 @@ class WorldServer:
         if self.on_state:
             self.on_state(state)
 
-    def _kill_due(self) -> None:
-        """--fail: SIGKILL the agent process, then (lockstep) wait until its token is gone."""
-        for f in self.episode.due_failures():
-            robot = self.robots.get(f.robot_id)
-            self._scheduled[f.robot_id] = f.t
-            # no process to kill, or a robot already dead (its pid may be another's by now)
-            if robot is None or robot.pid is None or not self.episode.world.alive[f.robot_id]:
-                self._rejoining.pop(f.robot_id, None)
-                self.episode.robot_died(f.robot_id, f.t, self._answered_t(f.robot_id))
+    def _fail_due(self) -> None:
+        """--fail: the robot's hardware dies in the world now; its agent is told to exit."""
+        ep = self.episode
+        for f in ep.due_failures():
+            self._rejoining.pop(f.robot_id, None)
+            ep.robot_died(f.robot_id, f.t, self._answered_t(f.robot_id))
+            self._ended[f.robot_id] = Control(f.robot_id, "failed", f.t)
+            self._ended_sent = 0.0
+            self.log(f"robot {f.robot_id} failed at t={f.t:.1f} s (--fail): its agent is told")
+        self._send_ends()
+
+    def _send_ends(self) -> None:
+        """(Re-)send each pending Control every RESEND_S until that robot's token has gone."""
+        now = time.monotonic()
+        if not self._ended or now - self._ended_sent < RESEND_S:
+            return
+        self._ended_sent = now
+        for rid, control in list(self._ended.items()):
+            robot = self.robots.get(rid)
+            if robot is None or not robot.present:
+                if robot is None or robot.seen:  # its agent has gone (or never came)
+                    del self._ended[rid]
                 continue
-            try:
-                os.kill(robot.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            if self.episode.scenario.mode == "lockstep":
-                deadline = time.monotonic() + self.episode.scenario.lockstep_timeout_s
-                while self.episode.world.alive[f.robot_id] and time.monotonic() < deadline:
-                    self._drain(0.05, None)
-                self.episode.robot_died(f.robot_id, f.t, self._answered_t(f.robot_id))
+            self._control_pubs[rid].put(encode(control))
+
+    def announce_end(self, wait_s: float = END_WAIT_S) -> None:
+        """The run has finished: tell every agent still here, and wait (bounded) until they go."""
+        t = self.episode.world.t
+        for rid in self.present():
+            self._ended.setdefault(rid, Control(rid, "finished", t))
+        self._ended_sent = 0.0
+        deadline = time.monotonic() + wait_s
+        while self._ended and time.monotonic() < deadline:
+            self._send_ends()
+            self._drain(0.05, None)
+        if self._ended:
+            self.log(f"robots {sorted(self._ended)} still up {wait_s:.0f} s after the end")
+
+    def processes(self) -> list[dict[str, Any]]:
+        """result.json's ``processes`` as this world knows them: each pid beside its host."""
+        me = {"role": "world", "robot_id": None, "pid": os.getpid(), "host": socket.gethostname()}
+        return [me] + [
+            {"role": "agent", "robot_id": rid, "pid": r.pid, "host": r.host}
+            for rid, r in sorted(self.robots.items())
+        ]
 
     def _maybe_checkpoint(self, force: bool = False) -> None:
         if self.checkpoint is None or self.checkpoint_every_s <= 0:
@@ -412,7 +466,7 @@ class WorldServer:
         while not ep.finished() and not self.stop_requested():
             self._revive_rejoined()
             self._maybe_checkpoint()
-            self._kill_due()
+            self._fail_due()
             world = ep.world
             payloads: dict[int, bytes] = {}
             for rid, o in world.observations().items():  # each sent once encoded: robot 1
@@ -430,6 +484,7 @@ class WorldServer:
             world.step(commands)
             ep.after_step()
             self._serve_claims()
+            self._send_ends()
             if world.t >= next_state_t:
                 self._publish_state()
                 next_state_t = world.t + STATE_EVERY_S - 1e-9
@@ -444,7 +499,7 @@ class WorldServer:
         return {
             "episode": self.episode.snapshot(),
             "robots": {
-                str(rid): {"pid": r.pid, "name": r.name, "zid": r.zid}
+                str(rid): {"pid": r.pid, "name": r.name, "zid": r.zid, "host": r.host}
                 for rid, r in self.robots.items()
                 if r.claimed
             },
@@ -456,7 +511,9 @@ class WorldServer:
         self.episode.restore(state["episode"])
         now = time.monotonic()
         for rid, r in state["robots"].items():
-            self.robots[int(rid)] = _Robot(now, r["pid"], name=r["name"], seen=True, zid=r["zid"])
+            self.robots[int(rid)] = _Robot(
+                now, r["pid"], name=r["name"], seen=True, zid=r["zid"], host=r.get("host")
+            )
         self._answered = {int(rid): int(tick) for rid, tick in state["answered"].items()}
 
     def _collect(self, payloads: dict[int, bytes], tick: int) -> None:

@@ -36,6 +36,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from agent.driver import Assignment
 from agent.drivers.wifi import RssiConfig, RssiSource, make_rssi_source
+from common import keys
 from common.messages import MAX_RAYS, Command, Observation, Telemetry, encode
 from common.scenario import ControllerConfig
 from common.zenoh_config import ZenohSettings, check_endpoint
@@ -404,7 +405,7 @@ class Ros2Driver:
 
     def _claim_ownership(self) -> None:
         """One agent per cmd_vel: refuse when another relayswarm driver holds this robot."""
-        owner = "relayswarm/driver/" + re.sub(r"[^A-Za-z0-9_-]", "_", self.keys["cmd_vel"])
+        owner = keys.driver_owner(self.keys["cmd_vel"])
         for reply in self._session.liveliness().get(owner, timeout=0.5):
             if reply.ok is not None:
                 raise DriverError(f"another relayswarm agent already drives {self.keys['cmd_vel']}")

@@ -10,6 +10,10 @@ and ``read()`` blocks in the caller's thread on its ``recv()``: no callback thre
 queue, one hand-off less per tick. There is no recv timeout, so the runner keeps the
 stale-reading stop in its own watchdog thread and calls ``interrupt()`` to end a blocked read.
 
+The world ends this robot with a :class:`Control` on its own control key: ``failed`` (a
+``--fail``: its hardware died in the world) or ``finished`` (the run is over). The driver then
+sets ``ended``, sets the stop event and ends a blocked read, so the agent exits by itself.
+
 The world may restart mid-run: a thread watches the world's liveliness token, and when the
 token comes back after it went, claims this robot's id again from the new world (the session,
 its subscriber and this robot's own token stay as they are, zenoh reconnects the link).
@@ -30,7 +34,16 @@ from typing import Any
 
 from agent.driver import Assignment
 from common import keys
-from common.messages import Claim, Command, Observation, Telemetry, WireError, decode, encode
+from common.messages import (
+    Claim,
+    Command,
+    Control,
+    Observation,
+    Telemetry,
+    WireError,
+    decode,
+    encode,
+)
 from common.scenario import ControllerConfig
 from common.zenoh_config import ZenohSettings
 
@@ -41,6 +54,16 @@ RECONNECT = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_fact
 
 
 ZENOH_TIMEOUT = "Timeout"  # the error reply zenoh itself gives a query nobody answered in time
+
+
+FAILED_STATUS = 3  # `relayswarm agent`'s exit status when the world failed its robot (--fail)
+
+
+def end_status(ended: Control | None) -> int:
+    """The agent's exit status: FAILED_STATUS when a --fail killed its robot, else 0 (the run
+    finished, or a stop). A container's restart policy ``on-failure`` would restart a dead
+    robot's agent: docker-compose.yml's agents have none."""
+    return FAILED_STATUS if ended is not None and ended.reason == "failed" else 0
 
 
 class ClaimError(RuntimeError):
@@ -81,6 +104,7 @@ class SimDriver:
         self._cmd_pub: Any = None
         self._tel_pub: Any = None
         self.assignment: Assignment | None = None
+        self.ended: Control | None = None  # the world's last word to this robot, once it came
         self.world_losses = 0  # times the world's token went
         self.reclaims = 0  # ids claimed again from a world that came back
         self.log: Callable[[str], None] = _stderr
@@ -118,7 +142,8 @@ class SimDriver:
         }
         self._cmd_pub = s.declare_publisher(keys.cmd(self._run, rid), **reliable)
         self._tel_pub = s.declare_publisher(keys.telemetry(self._run, rid), **reliable)
-        self._entities += [self._cmd_pub, self._tel_pub]
+        control = s.declare_subscriber(keys.control(self._run, rid), self._on_control)
+        self._entities += [self._cmd_pub, self._tel_pub, control]
         # The token goes last: once the world sees it, our subscriber already exists.
         self._entities.append(s.liveliness().declare_token(keys.alive(self._run, rid)))
         self.assignment = Assignment(rid, claim.seed, claim.dt, controller)
@@ -141,7 +166,9 @@ class SimDriver:
         name = self.name or re.sub(r"[^A-Za-z0-9_.:-]", "_", socket.gethostname())[:64] or "agent"
         # nonce: this claim's own token, the same on every retry below (see WorldServer claims);
         # zid: this session, which the world recognises when it claims the same id again
-        params = f"pid={os.getpid()};name={name};nonce={secrets.token_hex(8)};zid={self._zid}"
+        host = re.sub(r"[^A-Za-z0-9_.:-]", "_", socket.gethostname())[:64] or "unknown"
+        nonce = secrets.token_hex(8)
+        params = f"pid={os.getpid()};host={host};name={name};nonce={nonce};zid={self._zid}"
         if self._wanted is None:
             key = keys.world_claim(self._run)
         else:
@@ -172,6 +199,24 @@ class SimDriver:
             f"could not claim a robot id in run {self._run!r} within "
             f"{self._claim_timeout:.0f} s: {last_error}"
         )
+
+    def _on_control(self, sample: Any) -> None:
+        """zenoh's callback thread: the world ends this robot; stop and end a blocked read."""
+        try:
+            control = decode(sample.payload.to_bytes(), Control)
+        except WireError:
+            self._rejected += 1
+            return
+        if self.assignment is None or control.robot != self.assignment.robot_id:
+            self._rejected += 1
+            return
+        if self.ended is None:
+            self.ended = control
+            self.log(f"the world ended this robot at t={control.t:.1f} s: {control.reason}")
+        if self._stop is not None:
+            self._stop.set()
+        # not from this callback: undeclaring a subscriber inside zenoh's own thread
+        threading.Thread(target=self.interrupt, name="control-stop", daemon=True).start()
 
     def _watch_world(self) -> None:
         """Claim our id again each time the world's token returns after it went."""
