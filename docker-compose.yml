@@ -1,8 +1,16 @@
 # relayswarm over several containers (or machines): a zenoh router, the world server, N agents.
 #
-#   docker compose up --build --scale agent=20 --exit-code-from world
+#   docker compose up --build --exit-code-from world   # ends with the run, the world's status
 #   docker compose cp world:/runs ./runs          # result.json and final.png of the run
 #   docker compose down
+#
+# The run's end ends every agent (exit 0), so `up` ends by itself (the router is not attached).
+# `--fail K@T` in RELAYSWARM_WORLD_ARGS fails robot K inside the world: its agent container
+# exits with status 3 and stays down (agents have no restart policy: a dead robot stays dead);
+# the rest go on. `docker compose restart agent` (or a container's own restart) claims again,
+# by host name: a restarted container gets its old id back while that id is free.
+# No image registry? `bash deploy/base-images.sh` first builds the two public base images this
+# file names (python:3.11-slim, eclipse/zenoh) from Debian's archive and PyPI.
 #
 # Every setting comes from the environment (or an .env file beside this one); defaults:
 #   RELAYSWARM_ROBOTS=20              robots the world simulates and waits for (and agents started)
@@ -37,6 +45,8 @@ services:
     ports:
       - "${RELAYSWARM_ROUTER_PORT:-7447}:7447/tcp"
     restart: unless-stopped
+    # Not attached: `docker compose up` ends once the world and the agents have ended.
+    attach: false
     networks:
       - swarm
 
@@ -69,7 +79,6 @@ services:
       - ${RELAYSWARM_RUN_ID:-compose}
     deploy:
       replicas: ${RELAYSWARM_ROBOTS:-20}
-    restart: on-failure:3
 
 networks:
   swarm: {}

@@ -3,9 +3,13 @@
 - A repeated observation (same tick, the world resending after a lost command) gets the same
   command again without stepping the controller: lockstep stays deterministic.
 - No observation for longer than ``stale_after_s`` (wall clock): command a stop, as a robot
-  base does when its brain goes quiet; carry on when readings return. A watchdog thread does
-  this, so a driver may block in ``read()`` as long as it likes (the sim driver blocks in
-  zenoh's ``recv()``, which has no timeout: one thread hand-off less per tick).
+  base does when its brain goes quiet; carry on when readings return. The stop carries the
+  last tick this robot *answered*, never one it has not: a lockstep world keeps the first
+  command per tick, and a stop sent before the first reading (tick 0 then) but delivered late,
+  after a lossy link held it, was taken as the robot's answer for tick 0: another run. Before
+  its first answer the robot has never been told to move, so there is nothing to stop. A
+  watchdog thread does this, so a driver may block in ``read()`` as long as it likes (the sim
+  driver blocks in zenoh's ``recv()``, which has no timeout: one thread hand-off less a tick).
 - The world's clock going back to tick 0 is a new run: the controller starts over. Going back
   to a later tick is a world resumed from its checkpoint: the controller carries on.
 - A driver whose ``ended`` attribute is set (the sim driver: the world's Control, a ``--fail``
@@ -67,7 +71,7 @@ class StaleGuard:
         self._stats = stats
         self._lock = threading.Lock()  # a stop and a fresh command never cross on the wire
         self._last_seen = time.monotonic()
-        self._last_tick = 0
+        self._answered: int | None = None  # the last tick this robot sent a command for
         self._stopped = False
         self._done = threading.Event()
         self._thread = threading.Thread(target=self._watch, name="stale-guard", daemon=True)
@@ -75,10 +79,15 @@ class StaleGuard:
     def start(self) -> None:
         self._thread.start()
 
-    def saw(self, tick: int) -> None:
+    def saw(self) -> None:
         """A reading arrived (readings are back, if they had stopped)."""
         with self._lock:
-            self._last_seen, self._last_tick, self._stopped = time.monotonic(), tick, False
+            self._last_seen, self._stopped = time.monotonic(), False
+
+    def answered(self, tick: int) -> None:
+        """The robot's command for ``tick`` is written: a stop from now on carries that tick."""
+        with self._lock:
+            self._answered = tick
 
     def _watch(self) -> None:
         while not self._done.wait(self._every):
@@ -90,8 +99,10 @@ class StaleGuard:
                 if self._stopped or time.monotonic() - self._last_seen <= self._stale:
                     continue
                 self._stopped = True
+                if self._answered is None:  # never told to move: nothing to stop
+                    continue
                 try:
-                    self._driver.write(Command(self._robot, self._last_tick, 0.0, 0.0))
+                    self._driver.write(Command(self._robot, self._answered, 0.0, 0.0))
                 except Exception:  # the driver is closing under us: nothing left to stop
                     return
                 self._stats.stale_stops += 1
@@ -132,7 +143,7 @@ def run(driver: Driver, stop: threading.Event, poll_s: float = 0.1) -> RunnerSta
                 if getattr(driver, "ended", None) is not None:
                     break
                 continue
-            guard.saw(obs.tick)
+            guard.saw()
             if obs.tick == last_tick and last_cmd is not None:
                 driver.write(last_cmd)
                 stats.repeats += 1
@@ -148,6 +159,7 @@ def run(driver: Driver, stop: threading.Event, poll_s: float = 0.1) -> RunnerSta
                 driver.publish(replace(controller.telemetry(), rejected=driver.rejected))
                 last_set = controller.behaviour_set
             driver.write(cmd)
+            guard.answered(obs.tick)
             last_tick, last_cmd = obs.tick, cmd
             stats.steps += 1
     finally:

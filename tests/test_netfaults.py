@@ -16,9 +16,9 @@ bad without `tc netem` (this kernel has none):
 A watcher process on the world host (its loopback is never impaired) follows the world-state
 stream, so a partition starts at a known simulated time and the test sees whether, and how
 long, the world stalled. Each test prints its figures (`pytest -rP` shows them); they are in
-docs/reliability.md, "Bad network". The lockstep runs use waits longer than any here (see
-`_patient`): with the defaults a lossy run can end differently from in-process, a product
-bug pinned below as a strict xfail.
+docs/reliability.md, "Bad network". The lockstep runs use the scenario's default timeouts
+(`lockstep_timeout_s` 5 s, `stale_after_s` 1 s) and must equal the in-process run exactly; the
+two ways a stale stop once made them differ are pinned by the unit tests at the end.
 """
 
 from __future__ import annotations
@@ -377,24 +377,6 @@ def _realtime_through_stalls(tmp: Path) -> Path:
     )
 
 
-def _patient(tmp: Path) -> Path:
-    """Lockstep whose bounded waits outlast any wait here (30 s each): exactness is testable.
-
-    - `lockstep_timeout_s` (world, default 5 s): TCP's retransmission timer doubles from
-      200 ms, so five losses of one segment in a row (1e-5 at 10 %, a few percent of runs of
-      ~1,500 segments) or a 3 s partition can hold a command past 5 s: a late command, zero
-      velocity for that tick, another run.
-    - `stale_after_s` (agent, default 1 s): with the default, a lossy lockstep run still
-      ended different from in-process once in CI after the world was made to keep the first
-      command per tick (test_a_stale_stop_does_not_replace_the_command_for_the_same_tick);
-      some other effect of the agent's stale stop on a lockstep run is not found yet.
-    Neither field changes what the controller or the world compute.
-    """
-    return _scenario(
-        tmp, "patient", top="lockstep_timeout_s = 30.0\n", controller="stale_after_s = 30.0\n"
-    )
-
-
 def _start_poses() -> dict[int, tuple[float, float]]:
     sc = scen.load("office").with_overrides(robots=ROBOTS, seed=SEED)
     world = build_episode(sc, load_map(sc.map), []).world
@@ -463,7 +445,7 @@ def test_realtime_over_a_lossy_delayed_link_still_deploys(net: Net) -> None:
 @pytest.mark.multihost
 @pytest.mark.timeout(120)
 def test_lockstep_over_a_lossy_delayed_link_equals_inproc(net: Net) -> None:
-    run_args = ("--scenario", str(_patient(net.tmp)), "--max-time", str(LOCKSTEP_MAX_T))
+    run_args = ("--scenario", "office", "--max-time", str(LOCKSTEP_MAX_T))
     ref = _inproc(net, "ref", *run_args)
     clean, _ = net.run(*run_args)
     _same_run(net, clean.result, ref, "ref")
@@ -532,7 +514,7 @@ def test_realtime_survives_a_short_partition(net: Net) -> None:
 def test_lockstep_survives_a_short_partition_and_still_equals_inproc(net: Net) -> None:
     # 300 ticks, cut at tick 10: on a clean link the rest takes ~1 s, far longer than it takes
     # to see tick 10 and cut the link (75 ticks cut at t = 5 s finished first under load)
-    run_args = ("--scenario", str(_patient(net.tmp)), "--max-time", str(4 * LOCKSTEP_MAX_T))
+    run_args = ("--scenario", "office", "--max-time", str(4 * LOCKSTEP_MAX_T))
     ref = _inproc(net, "ref", *run_args)
     outcome, window = net.run(*run_args, partition_at=2.0)
     assert window is not None
@@ -677,3 +659,51 @@ def test_a_stale_stop_does_not_replace_the_command_for_the_same_tick() -> None:
     for cmd in driver.written:
         server._handle(("cmd", keys.cmd("unit", 1), encode(cmd)), 0)
     assert server._commands[1] == real, "the stale stop replaced tick 0's real command"
+
+
+class _LateFirstReadingDriver(_OneReadingDriver):
+    """Silence longer than stale_after_s before the first observation (the world waiting for
+    other robots, or tick 0 held up by a lossy link), then that observation, then silence."""
+
+    def __init__(self, *args: Any, quiet_reads: int) -> None:
+        super().__init__(*args)
+        self.quiet_reads = quiet_reads
+
+    def read(self, timeout: float) -> Observation | None:
+        self.reads += 1
+        if self.reads == self.quiet_reads:
+            return self.obs
+        if self.reads > 2000:
+            self.stop.set()
+        time.sleep(timeout)
+        return None
+
+
+def test_a_stale_stop_before_the_first_reading_is_never_an_answer_for_tick_0() -> None:
+    """The other way the default stale_after_s made a lossy lockstep run differ.
+
+    An agent that hears nothing for stale_after_s before tick 0 (the world still waiting for
+    other robots) used to send Command(tick 0, stop): a link that held it back delivered it
+    while the world collected tick 0, before the robot's real answer, and the world (first
+    command per tick) took the stop. Now a robot that has answered nothing sends no stop.
+    """
+    sc = scen.load("office").with_overrides(
+        robots=2, seed=SEED, **{"controller.stale_after_s": 0.05}
+    )
+    episode = build_episode(sc, load_map(sc.map), [])
+    server = WorldServer(episode, "unit", ZenohSettings())
+    stop = threading.Event()
+    driver = _LateFirstReadingDriver(
+        Assignment(1, sc.seed, sc.dt_s, sc.controller),
+        episode.world.observations()[1],
+        stop,
+        quiet_reads=30,  # 30 polls of 10 ms: six times stale_after_s before the reading
+    )
+    stats = runner.run(driver, stop, poll_s=0.01)
+    real, stale = driver.written[:2]
+    assert real.tick == 0 and (real.linear, real.angular) != (0.0, 0.0), driver.written
+    assert (stale.tick, stale.linear, stale.angular) == (0, 0.0, 0.0)  # after the answer
+    assert stats.stale_stops == 1
+    for cmd in driver.written:
+        server._handle(("cmd", keys.cmd("unit", 1), encode(cmd)), 0)
+    assert server._commands[1] == real
