@@ -758,15 +758,10 @@ def test_a_killed_world_resumes_from_its_checkpoint_and_the_same_agents_drive_on
             wait_for(lambda log=log: _log_has(log, "claimed again"), 30, f"agent {k}'s claim")
         reclaimed_after = time.monotonic() - restarted_at
         assert world2.wait(timeout=300) == 0, world2_log.read_text()[-3000:]
-        assert all(a.poll() is None for a in agents.values())  # never restarted
     finally:
         watch.close()
-    stopped = {}
-    for k, a in agents.items():  # SIGTERM ends an agent blocked in recv() promptly
-        t0 = time.monotonic()
-        a.send_signal(signal.SIGTERM)
-        assert a.wait(timeout=15) == 0
-        stopped[k] = time.monotonic() - t0
+    for a in agents.values():  # never restarted: the same processes end with the run
+        assert a.wait(timeout=30) == 0
     result = read_result(out)
     assert result["resumed"] == [{"tick": ck_world["tick"], "t": pytest.approx(t_ck)}]
     assert result["sim_time_s"] == pytest.approx(t_end) and result["failures"] == []
@@ -783,8 +778,9 @@ def test_a_killed_world_resumes_from_its_checkpoint_and_the_same_agents_drive_on
     assert not (out / "checkpoint.json").exists()  # finished: nothing left to resume
     for k in agents:
         done = (tmp_path / f"agent-{k}.log").read_text()
-        # the world went twice (killed, then finished) and came back once
-        assert "2 world losses, 1 claims again" in done
+        # the world went once (killed) and came back; the finished one ended them first
+        assert "1 world losses, 1 claims again" in done
+        assert "ended this robot at" in done and ": finished" in done
         # (a stale stop during the outage needs it to outlast stale_after_s, 1 s: a fast
         # restart need not; the stop itself is tested by
         # test_an_agent_without_observations_stops_and_then_carries_on)
@@ -792,6 +788,5 @@ def test_a_killed_world_resumes_from_its_checkpoint_and_the_same_agents_drive_on
         f"\nRESTART world SIGKILLed at t={t_killed:.1f} s, checkpoint t={t_ck:.1f} s; agents "
         f"noticed after {max(noticed.values()):.2f} s; new world ticking {resumed_after:.2f} s "
         f"after its start, all ids claimed again after {reclaimed_after:.2f} s; moved since "
-        f"the checkpoint {', '.join(f'{d:.2f}' for d in moved.values())} m; SIGTERM to exit "
-        f"{max(stopped.values()):.2f} s"
+        f"the checkpoint {', '.join(f'{d:.2f}' for d in moved.values())} m"
     )

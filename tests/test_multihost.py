@@ -251,7 +251,8 @@ def test_world_router_and_agents_on_four_hosts_match_a_single_host_run(
     except subprocess.TimeoutExpired:
         pytest.fail("the world server did not finish:\n" + procs.all_logs())
     assert world.returncode == 0, procs.all_logs()
-    assert all(a.poll() is None for a in agents), procs.all_logs()  # nobody fell over
+    for a in agents:  # nobody fell over: each ended with the run, told by the world
+        assert a.wait(timeout=30) == 0, procs.all_logs()
 
     result = read_result(out)
     assert result["transport"] == "zenoh" and result["ticks"] == round(20 / result["dt_s"])
@@ -267,10 +268,9 @@ def test_world_router_and_agents_on_four_hosts_match_a_single_host_run(
     )
     assert result["coverage_m2"] == reference["coverage_m2"]
 
-    for a in agents:  # agents stop cleanly when asked, as `docker compose down` asks
-        a.terminate()
-    for a in agents:
-        assert a.wait(timeout=30) == 0, procs.all_logs()
+    for host in ("agents-a", "agents-b"):
+        for k in range(2):
+            assert "ended this robot at t=20.0 s: finished" in procs.log(f"agent-{host}-{k}")
 
 
 def test_the_namespace_test_is_skipped_with_its_reason_when_not_root() -> None:

@@ -261,12 +261,9 @@ class Net:
         except subprocess.TimeoutExpired:
             pytest.fail("the world server did not finish:\n" + self.procs.all_logs())
         assert world.returncode == 0, self.procs.all_logs()
-        assert all(a.poll() is None for a in agents), self.procs.all_logs()  # nobody fell over
         outcome = Outcome(read_result(out), [], [], retransmits=self.retransmits())
         outcome.retransmits = {r: n - before[r] for r, n in outcome.retransmits.items()}
-        for a in agents:  # agents stop cleanly when asked and say what they did
-            a.terminate()
-        for k, a in enumerate(agents, start=1):
+        for k, a in enumerate(agents, start=1):  # they end with the run and say what they did
             assert a.wait(timeout=30) == 0, self.procs.all_logs()
             outcome.agents.append(_agent_counts(self.procs.log(f"{label}-agent-{k}")))
         try:  # it ends on the world's last state; what it saw before is all we need
