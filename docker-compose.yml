@@ -4,10 +4,11 @@
 #   docker compose cp world:/runs ./runs          # result.json and final.png of the run
 #   docker compose down
 #
-# The run's end ends every agent (exit 0), so `up` ends by itself (the router is not attached).
+# Only the world is attached: `up` ends when the world does, with its status (--exit-code-from
+# world), and the run's end ends every agent (exit 0). `docker compose logs agent` shows theirs.
 # `--fail K@T` in RELAYSWARM_WORLD_ARGS fails robot K inside the world: its agent container
 # exits with status 3 and stays down (agents have no restart policy: a dead robot stays dead);
-# the rest go on. `docker compose restart agent` (or a container's own restart) claims again,
+# the world and the rest go on (an attached agent's exit would make --exit-code-from stop all). `docker compose restart agent` (or a container's own restart) claims again,
 # by host name: a restarted container gets its old id back while that id is free.
 # No image registry? `bash deploy/base-images.sh` first builds the two public base images this
 # file names (python:3.11-slim, eclipse/zenoh) from Debian's archive and PyPI.
@@ -77,6 +78,11 @@ services:
       - /etc/relayswarm/zenoh-client.json5
       - --run-id
       - ${RELAYSWARM_RUN_ID:-compose}
+      # containers start in any order, and a busy host takes a while to start 20 of them
+      - --claim-timeout
+      - "300"
+    # Not attached (see the top): an agent that ends first must not stop the run.
+    attach: false
     deploy:
       replicas: ${RELAYSWARM_ROBOTS:-20}
 

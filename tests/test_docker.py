@@ -143,7 +143,7 @@ def compose(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Compose]:
             "RELAYSWARM_ROUTER_PORT": f"127.0.0.1:{port}",
             "RELAYSWARM_WORLD_ARGS": (
                 f"--mode realtime --max-time {MAX_T:g} --seed 3 --fail {FAIL[0]}@{FAIL[1]:g} "
-                "--wait-timeout 120"
+                "--wait-timeout 300"
             ),
         },
         logs,
@@ -175,7 +175,7 @@ def test_compose_runs_a_swarm_in_containers_with_a_failure_and_a_restart(
     )
     try:
         running = wait_for(
-            lambda: _world_log_has(compose, r"robots present: running"), 180, "tick 0", every=1.0
+            lambda: _world_log_has(compose, r"robots present: running"), 300, "tick 0", every=1.0
         )
         assert running
         fail_k, fail_t = FAIL
