@@ -31,6 +31,11 @@ FORCE=0
 [ "${1:-}" = "--force" ] && FORCE=1
 
 have() { [ "$FORCE" = 0 ] && docker image inspect "$1" >/dev/null 2>&1; }
+# The router stand-in is rebuilt when deploy/base/ changes (its hash is a label of the image).
+STANDIN=$(cat deploy/base/* | sha256sum | cut -c1-16)
+have_standin() {
+  have "$ZENOH" && [ "$(docker image inspect -f '{{index .Config.Labels "relayswarm.standin"}}' "$ZENOH")" = "$STANDIN" ]
+}
 
 pip_conf() {
   # The host's view of PyPI, as a pip.conf for the image (CA bundle at the same path).
@@ -70,9 +75,10 @@ if ! have "$BASE"; then
   echo "base-images.sh: $BASE built in $(( $(date +%s) - start )) s"
 fi
 
-if ! have "$ZENOH"; then
+if ! have_standin; then
   start=$(date +%s)
   docker build -q -t "$ZENOH" --build-arg "ZENOH_VERSION=$ZENOH_VERSION" \
+    --label "relayswarm.standin=$STANDIN" \
     -f deploy/base/zenoh.Dockerfile deploy/base
   echo "base-images.sh: $ZENOH built in $(( $(date +%s) - start )) s"
 fi

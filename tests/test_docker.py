@@ -150,7 +150,8 @@ def compose(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Compose]:
     )
     try:
         yield project
-    finally:
+    finally:  # what every container said (shown when a test failed), then nothing left
+        print(project("logs", "--no-color", "--timestamps", timeout=120).stdout[-20000:])
         project("down", "--volumes", "--remove-orphans", "--timeout", "5", timeout=120)
 
 

@@ -7,6 +7,7 @@ this accepts. It runs until SIGTERM or SIGINT (docker stop), then closes the ses
 import argparse
 import signal
 import threading
+from importlib.metadata import version
 
 import zenoh
 
@@ -21,7 +22,7 @@ def main() -> None:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     with zenoh.open(config) as session:
-        print(f"zenohd (zenoh-python {zenoh.__version__}): router {session.zid()}", flush=True)
+        print(f"zenohd (eclipse-zenoh {version('eclipse-zenoh')}): {session.zid()}", flush=True)
         stop.wait()
 
 
