@@ -84,11 +84,11 @@ def test_more_robots_than_the_spawn_holds_is_a_clear_error_in_both_transports(
         "apart, 0.3 m clear of walls and away from the base: only 31 fit (fewer robots or a "
         "larger spawn)"
     ]
-    # over zenoh the world process finds it: the launcher names the world and quotes it
+    # over zenoh the same line and status, found before any process starts
     r = relayswarm("run", *args, "--out", str(tmp_path / "z"))
-    assert r.returncode == 1, r.stderr
-    assert "the world server exited with status 2" in r.stderr
-    assert "cannot place 50 robots" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip().splitlines()[0].startswith("error: cannot place 50 robots")
+    assert "Traceback" not in r.stderr and not (tmp_path / "z").exists()
 
 
 def test_bad_scenario_file_exits_2(tmp_path: Path) -> None:
