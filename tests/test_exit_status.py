@@ -10,6 +10,8 @@ hurt a command (issue 17).
   ignored: it used to make any command SIGTERM itself with no message.
   `RELAYSWARM_LAUNCHED_AT` counts only in a process that parent started, and only when sane:
   malformed or inherited it used to crash the world or give a wrong `startup_s`.
+- `relayswarm world` without `--out` writes each run to a new folder under ./runs/ (it used to
+  overwrite runs/world).
 - `--fail` never signals a pid from the wire: a claim's pid (here another live process of
   ours) is only recorded; the world kills the robot in the world and tells its agent.
 """
@@ -171,6 +173,35 @@ def test_an_inherited_or_malformed_launch_time_breaks_no_world(
     assert agent.wait(timeout=30) == 0  # it ended with the run
     startup = read_result(out)["startup_s"]
     assert 0 <= startup < 120, startup
+
+
+@pytest.mark.e2e
+def test_each_world_run_gets_its_own_output_folder(tmp_path: Path, reaper: list) -> None:
+    for n in range(2):
+        endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+        log = tmp_path / f"world-{n}.log"
+        with log.open("wb") as fh:
+            world = subprocess.Popen(
+                [*CLI, "world", "--listen", endpoint, "--run-id", f"fresh{n}", "--robots", "1",
+                 "--max-time", "1"],
+                cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT,
+            )  # fmt: skip
+        reaper.append(world)
+
+        def listening(log: Path = log, world: subprocess.Popen[bytes] = world) -> bool:
+            return "waiting for" in log.read_text() or world.poll() is not None
+
+        wait_for(listening, 120, "the world to listen")
+        agent = subprocess.Popen(
+            [*CLI, "agent", "--connect", endpoint, "--run-id", f"fresh{n}"],
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )  # fmt: skip
+        reaper.append(agent)
+        assert world.wait(timeout=120) == 0, log.read_text()[-3000:]
+        assert agent.wait(timeout=30) == 0
+    results = sorted((tmp_path / "runs").glob("*/result.json"))
+    assert len(results) == 2, results
+    assert all("world-" in r.parent.name for r in results)
 
 
 def test_fail_never_signals_a_pid_from_the_wire(tmp_path: Path) -> None:
