@@ -17,17 +17,20 @@ WORKDIR /src
 COPY pyproject.toml ./
 RUN --mount=type=cache,target=/root/.cache/pip \
     python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" > requirements.txt \
- && pip wheel --wheel-dir /wheels -r requirements.txt
+ && pip wheel --wheel-dir /wheels/deps -r requirements.txt
 COPY . .
-RUN --mount=type=cache,target=/root/.cache/pip pip wheel --no-deps --wheel-dir /wheels .
+RUN --mount=type=cache,target=/root/.cache/pip pip wheel --no-deps --wheel-dir /wheels/app .
 
 FROM python:3.11-slim
 ENV PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1 \
     PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1
-RUN --mount=type=bind,from=build,source=/wheels,target=/wheels \
-    pip install --no-index --find-links /wheels relayswarm \
+# The dependencies, then relayswarm alone: a source change reinstalls only relayswarm.
+RUN --mount=type=bind,from=build,source=/wheels/deps,target=/wheels \
+    pip install --no-index --find-links /wheels /wheels/*.whl \
  && useradd --create-home --uid 10001 --user-group relayswarm \
  && install -d -o relayswarm -g relayswarm /runs
+RUN --mount=type=bind,from=build,source=/wheels/app,target=/wheels \
+    pip install --no-index --no-deps /wheels/*.whl
 COPY deploy/zenoh-client.json5 deploy/zenoh-router.json5 /etc/relayswarm/
 USER relayswarm
 WORKDIR /home/relayswarm
