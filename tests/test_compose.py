@@ -1,9 +1,10 @@
 """docker-compose.yml, deploy/Dockerfile and the zenoh configs, checked without a docker engine.
 
-There is no docker engine here, so: the compose file is validated against the published
-Compose Specification schema (the copy vendored by check-jsonschema, run as its CLI), the
-commands it gives each service are parsed by relayswarm's own command line, and those exact
-commands (with the router's host name swapped for loopback) run a small real swarm.
+These need no docker engine (tests/test_docker.py runs the file in real containers): the
+compose file is validated against the published Compose Specification schema (the copy
+vendored by check-jsonschema, run as its CLI), the commands it gives each service are parsed
+by relayswarm's own command line, and those exact commands (with the router's host name
+swapped for loopback) run a small real swarm.
 """
 
 from __future__ import annotations
