@@ -239,24 +239,70 @@ def from_dict(data: dict[str, Any], source: str = "scenario") -> Scenario:
         raise ScenarioError(_format(err, source)) from None
 
 
+MAX_INHERITANCE_DEPTH = 16
+
+
 def load(name_or_path: str) -> Scenario:
-    """A built-in scenario by name, or a TOML file by path."""
+    """A built-in scenario by name, or a TOML file by path; ``base`` inherits (_load_data)."""
+    data, source = _load_data(name_or_path, ())
+    return from_dict(data, source)
+
+
+def _read(name_or_path: str, relative_to: Path | None) -> tuple[str, str, str]:
+    """(TOML text, source for messages, identity for cycle checks) of a scenario reference."""
     if name_or_path in BUILTIN_SCENARIOS:
         text = resources.files("relayswarm.scenarios").joinpath(f"{name_or_path}.toml").read_text()
-        source = f"built-in scenario {name_or_path!r}"
-    else:
-        path = Path(name_or_path)
-        if path.suffix != ".toml":
-            raise ScenarioError(
-                f"unknown scenario {name_or_path!r}: "
-                f"use one of {', '.join(BUILTIN_SCENARIOS)} or a .toml file"
-            )
-        if not path.is_file():
-            raise ScenarioError(f"scenario file {name_or_path} does not exist")
-        text = path.read_text(encoding="utf-8", errors="replace")
-        source = str(path)
+        return text, f"built-in scenario {name_or_path!r}", f"builtin:{name_or_path}"
+    path = Path(name_or_path)
+    if relative_to is not None and not path.is_absolute():
+        path = relative_to / path
+    if path.suffix != ".toml":
+        raise ScenarioError(
+            f"unknown scenario {name_or_path!r}: "
+            f"use one of {', '.join(BUILTIN_SCENARIOS)} or a .toml file"
+        )
+    if not path.is_file():
+        raise ScenarioError(f"scenario file {path} does not exist")
+    return path.read_text(encoding="utf-8", errors="replace"), str(path), str(path.resolve())
+
+
+def _load_data(
+    name_or_path: str, chain: tuple[str, ...], relative_to: Path | None = None
+) -> tuple[dict[str, Any], str]:
+    """The scenario's table with its ``base`` chain merged in: each file overrides its base.
+
+    ``base`` names a built-in scenario or a .toml path (relative to the file that names it);
+    tables merge key by key, anything else replaces. A cycle or an unknown base is one error.
+    """
+    text, source, identity = _read(name_or_path, relative_to)
+    if identity in chain:
+        raise ScenarioError(f"{source}: base cycle: {' -> '.join((*chain, identity))}")
+    if len(chain) >= MAX_INHERITANCE_DEPTH:
+        raise ScenarioError(f"{source}: more than {MAX_INHERITANCE_DEPTH} levels of base")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(f"{source}: not valid TOML: {err}") from None
-    return from_dict(data, source)
+    base = data.pop("base", None)
+    if base is None:
+        return data, source
+    if not isinstance(base, str):
+        raise ScenarioError(f"{source}: base: must be a scenario name or a .toml path")
+    here = None if identity.startswith("builtin:") else Path(identity).parent
+    try:
+        inherited, _ = _load_data(base, (*chain, identity), here)
+    except ScenarioError as err:
+        if "base cycle" in str(err) or str(err).startswith(source):
+            raise
+        raise ScenarioError(f"{source}: base: {err}") from None
+    return _merge(inherited, data), source
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out

@@ -67,3 +67,57 @@ def test_overrides_are_validated_and_frozen() -> None:
         s.with_overrides(robots=0)
     with pytest.raises(Exception):  # noqa: B017 - pydantic's frozen error type
         s.robots = 3  # type: ignore[misc]
+
+
+def test_a_scenario_inherits_its_base_and_overrides_key_by_key(tmp_path: Path) -> None:
+    (tmp_path / "parent.toml").write_text(
+        'base = "office"\nname = "parent"\nrobots = 7\n[controller]\nc = 2\n'
+    )
+    (tmp_path / "sub").mkdir()
+    child = tmp_path / "sub" / "child.toml"
+    child.write_text('base = "../parent.toml"\nname = "child"\n[controller]\nbs2 = false\n')
+    s = scen.load(str(child))
+    office = scen.load("office")
+    assert (s.name, s.robots, s.controller.c, s.controller.bs2) == ("child", 7, 2, False)
+    # everything else is the office's, down to the nested tables' other keys
+    assert s.radio == office.radio and s.robot == office.robot
+    assert s.controller.aggregation_m == office.controller.aggregation_m
+    assert s.max_time_s == office.max_time_s
+
+
+def test_the_shipped_buildings_are_the_office_but_for_name_and_map() -> None:
+    office = scen.load("office").model_dump()
+    for name in ("corridor", "twocorridor", "lshape"):
+        building = scen.load(name).model_dump()
+        assert (building["name"], building["map"]) == (name, name)
+        assert {k: v for k, v in building.items() if k not in ("name", "map")} == {
+            k: v for k, v in office.items() if k not in ("name", "map")
+        }
+
+
+def test_inheritance_errors_are_one_line(tmp_path: Path) -> None:
+    a, b = tmp_path / "a.toml", tmp_path / "b.toml"
+    a.write_text('base = "b.toml"\n')
+    b.write_text('base = "a.toml"\n')
+    with pytest.raises(ScenarioError, match="base cycle") as cycle:
+        scen.load(str(a))
+    own = tmp_path / "own.toml"
+    own.write_text(f'base = "{own}"\n')
+    with pytest.raises(ScenarioError, match="base cycle"):
+        scen.load(str(own))
+    missing = tmp_path / "missing.toml"
+    missing.write_text('base = "nowhere"\n')
+    with pytest.raises(
+        ScenarioError, match=r"missing\.toml: base: unknown scenario 'nowhere'"
+    ) as e:
+        scen.load(str(missing))
+    wrong = tmp_path / "wrong.toml"
+    wrong.write_text("base = 3\n")
+    with pytest.raises(ScenarioError, match="base: must be"):
+        scen.load(str(wrong))
+    bad_child = tmp_path / "bad_child.toml"
+    bad_child.write_text('base = "office"\n[controller]\nc = 0\n')
+    with pytest.raises(ScenarioError, match=r"bad_child\.toml: controller\.c"):
+        scen.load(str(bad_child))
+    for err in (cycle.value, e.value):
+        assert "\n" not in str(err)
