@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
 
 PAPER_INITIAL_OPEN_M2 = 31_416.0
 
@@ -240,33 +241,18 @@ def _slug(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]", "", name.replace(" ", "_").replace("=", ""))
 
 
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int | float):
-        return repr(v)
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    return json.dumps(str(v))  # a JSON string is a TOML basic string
-
-
 def scenario_toml(data: dict[str, Any]) -> str:
-    """A scenario's model_dump as TOML (scalars, lists, one level of tables): for child runs.
+    """A scenario's model_dump as TOML, for child runs.
 
     TOML has no null: a None is left out, so the field takes its default (which is None).
     """
-    top = [
-        f"{k} = {_toml_value(v)}"
-        for k, v in data.items()
-        if v is not None and not isinstance(v, dict)
-    ]
-    tables = [
-        f"\n[{k}]\n"
-        + "\n".join(f"{kk} = {_toml_value(vv)}" for kk, vv in v.items() if vv is not None)
-        for k, v in data.items()
-        if isinstance(v, dict)
-    ]
-    return "\n".join(top) + "\n" + "\n".join(tables) + "\n"
+
+    def drop_none(table: dict[str, Any]) -> dict[str, Any]:
+        return {
+            k: drop_none(v) if isinstance(v, dict) else v for k, v in table.items() if v is not None
+        }
+
+    return tomli_w.dumps(drop_none(data))
 
 
 def _zenoh_args(cond: Condition, seed: int, max_time: float | None, out: Path) -> list[str]:

@@ -174,3 +174,14 @@ def test_resume_reuses_finished_runs_and_tabulates_the_rest(tmp_path: Path) -> N
     cond = next(c for c in SUITES["ablations"] if c.name == "open c=3 closest-then-filter")
     assert _finished(out / "runs" / _slug(cond.name) / "s1", _run_key(cond, 3.0)) is not None
     assert _finished(out / "runs" / _slug(cond.name) / "s1", _run_key(cond, 5.0)) is None
+
+
+def test_a_child_runs_scenario_file_loads_back_to_the_same_scenario(tmp_path: Path) -> None:
+    from common import scenario as scen
+    from relayswarm.experiment import scenario_toml
+
+    for name in ("office", "open", "lshape"):
+        sc = scen.load(name).with_overrides(**{"controller.c": 3, "seed": 9})
+        path = tmp_path / f"{name}.toml"
+        path.write_text(scenario_toml(sc.model_dump()))
+        assert scen.load(str(path)) == sc
