@@ -8,10 +8,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import pytest
-
 from common import scenario
-from common.scenario import ControllerConfig
 from relayswarm.experiment import SUITES, _finished, _run_key, _slug, _zenoh_args, run_one
 from tests.conftest import relayswarm
 
@@ -120,8 +117,6 @@ def test_buildings_suite_runs_every_shipped_map(tmp_path: Path) -> None:
 def test_beyond_suite_defines_paper_and_tether_pairs(tmp_path: Path) -> None:
     names = [c.name for c in SUITES["beyond"]]
     assert names == [f"{m} {v}" for m in MAPS for v in ("paper", "tether")]
-    if "exploration" not in ControllerConfig.model_fields:
-        pytest.skip("controller.exploration does not exist yet")
     doc = _short_suite(tmp_path, "beyond", "lshape")
     assert list(doc["conditions"]) == ["lshape paper", "lshape tether"]
 

@@ -21,7 +21,7 @@ The result is a tight zigzag along the wall. Where the wall ends (a door jamb, a
 corner) nothing is ahead any more and the arc wraps round the end, so the robot goes through
 the door and follows the wall on the other side: that is what lets BS2 move robots from room
 to room and along corridors. Two choices make this work and are measured in
-tests/test_behaviours.py (a 1.5 m door, 37 of 40 seeds through it at the first pass):
+tests/test_behaviours.py (a 1.5 m door within 90 s: 37 of seeds 0-39 measured, the test runs 10):
 the curvature (default 1.2 /m, a 0.8 m turning radius; at 0.4 /m the arc cannot turn into a
 1.5 m door and almost never takes it), and a sector that stops at 45 degrees on the wall side,
 so a jamb beside the robot is "beside", not "ahead". The side is chosen at activation from the
