@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -68,3 +69,21 @@ def kill_tree(p: subprocess.Popen[bytes]) -> None:
         except psutil.NoSuchProcess:
             pass
     p.wait(timeout=10)
+
+
+@pytest.fixture(autouse=True)
+def _processes_only_in_e2e_tests(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch):
+    """A test that starts an OS process must say so (``@pytest.mark.e2e``).
+
+    Then ``pytest -m "not e2e"`` is a process-free run by construction: an unmarked test that
+    reaches ``subprocess`` or ``os.fork`` (multiprocessing, the spawner) fails on the spot.
+    """
+    if request.node.get_closest_marker("e2e") is None:
+        where = request.node.nodeid
+
+        def refuse(*_args: Any, **_kwargs: Any) -> Any:
+            raise AssertionError(f"{where} starts an OS process: mark it @pytest.mark.e2e")
+
+        monkeypatch.setattr(subprocess.Popen, "_execute_child", refuse)
+        monkeypatch.setattr(os, "fork", refuse)
+    yield

@@ -40,6 +40,7 @@ def positive(figures: dict[str, object], key: str) -> float:
     return float(value)
 
 
+@pytest.mark.e2e
 def test_agent_step_writes_both_20_neighbour_medians(tmp_path: Path) -> None:
     out = tmp_path / "agent.json"
     r = bench("agent_step.py", "--repeats", "5", "--gap-ms", "1", "--json", str(out))
@@ -50,6 +51,7 @@ def test_agent_step_writes_both_20_neighbour_medians(tmp_path: Path) -> None:
     assert "pf, 20 neighbours" in r.stdout and "1 ms idle before each step" in r.stdout
 
 
+@pytest.mark.e2e
 def test_world_step_writes_office_20_and_open_1000(tmp_path: Path) -> None:
     out = tmp_path / "world.json"
     bench("world_step.py", "--ticks", "3", "--cases", "office:20", "open:1000", "--json", str(out))

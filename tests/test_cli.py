@@ -39,6 +39,7 @@ def _spawn() -> dict:
         (["--exploration", "teleport"], "--exploration"),
     ],
 )
+@pytest.mark.e2e
 def test_bad_options_exit_2_with_one_line(args: list[str], needle: str) -> None:
     r = relayswarm("run", "--transport", "inproc", *args, timeout=60)
     assert r.returncode == 2, r.stderr
@@ -48,6 +49,7 @@ def test_bad_options_exit_2_with_one_line(args: list[str], needle: str) -> None:
     assert "Traceback" not in r.stderr
 
 
+@pytest.mark.e2e
 def test_bad_maps_exit_2(tmp_path: Path) -> None:
     cases = {
         "no base": [_spawn()],
@@ -73,6 +75,7 @@ def test_bad_maps_exit_2(tmp_path: Path) -> None:
     assert r.returncode == 2 and "JSON" in r.stderr
 
 
+@pytest.mark.e2e
 def test_more_robots_than_the_spawn_holds_is_a_clear_error_in_both_transports(
     tmp_path: Path,
 ) -> None:
@@ -91,6 +94,7 @@ def test_more_robots_than_the_spawn_holds_is_a_clear_error_in_both_transports(
     assert "cannot place 50 robots" in r.stderr and "Traceback" not in r.stderr
 
 
+@pytest.mark.e2e
 def test_bad_scenario_file_exits_2(tmp_path: Path) -> None:
     f = tmp_path / "s.toml"
     f.write_text("robots = 3\n[controller]\nc = 0\n")
@@ -99,6 +103,7 @@ def test_bad_scenario_file_exits_2(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("scenario", ["corridor", "twocorridor", "lshape"])
+@pytest.mark.e2e
 def test_shipped_building_scenarios_run_by_name_in_either_exploration_mode(
     tmp_path: Path, scenario: str
 ) -> None:

@@ -84,6 +84,7 @@ def _option(argv: list[str], flag: str) -> list[str]:
 # ------------------------------------------------------------------ the compose specification
 
 
+@pytest.mark.e2e
 def test_compose_file_validates_against_the_compose_spec() -> None:
     r = _validate(COMPOSE)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -98,6 +99,7 @@ def test_compose_file_validates_against_the_compose_spec() -> None:
     ],
     ids=["unknown-key", "wrong-type", "bad-depends-on"],
 )
+@pytest.mark.e2e
 def test_the_schema_check_rejects_a_broken_compose_file(tmp_path: Path, mutate: Any) -> None:
     """The validator really reads the file: each of these small breakages fails it."""
     doc = _load()

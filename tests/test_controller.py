@@ -305,6 +305,7 @@ def test_pf_needs_nothing_but_the_observation() -> None:
         oracle.step(obs)
 
 
+@pytest.mark.e2e
 def test_agent_imports_stay_light() -> None:
     code = (
         "import sys, agent.controller, agent.bearing\n"

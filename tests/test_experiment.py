@@ -8,6 +8,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from common import scenario
 from relayswarm.experiment import SUITES, _finished, _run_key, _slug, _zenoh_args, run_one
 from tests.conftest import relayswarm
@@ -16,6 +18,7 @@ PNG = b"\x89PNG"
 MAPS = ("office", "corridor", "twocorridor", "lshape")
 
 
+@pytest.mark.e2e
 def test_short_experiment_writes_tables_and_figures(tmp_path: Path) -> None:
     out = tmp_path / "exp"
     r = relayswarm(
@@ -82,6 +85,7 @@ def _short_suite(tmp_path: Path, suite: str, *only: str) -> dict[str, Any]:
     return doc
 
 
+@pytest.mark.e2e
 def test_ablations_suite_tables_and_bearing_error(tmp_path: Path) -> None:
     doc = _short_suite(tmp_path, "ablations", "c=2", "office BS2", "shadowing 8", "decay 0.5")
     names = list(doc["conditions"])
@@ -106,6 +110,7 @@ def test_ablations_suite_tables_and_bearing_error(tmp_path: Path) -> None:
     assert (doc["out"] / "c_trend_closest_rule.png").read_bytes()[:4] == PNG
 
 
+@pytest.mark.e2e
 def test_buildings_suite_runs_every_shipped_map(tmp_path: Path) -> None:
     doc = _short_suite(tmp_path, "buildings")
     assert list(doc["conditions"]) == ["corridor", "twocorridor", "lshape"]
@@ -114,6 +119,7 @@ def test_buildings_suite_runs_every_shipped_map(tmp_path: Path) -> None:
     assert "| lshape | 1 |" in doc["table"]
 
 
+@pytest.mark.e2e
 def test_beyond_suite_defines_paper_and_tether_pairs(tmp_path: Path) -> None:
     names = [c.name for c in SUITES["beyond"]]
     assert names == [f"{m} {v}" for m in MAPS for v in ("paper", "tether")]
@@ -121,6 +127,7 @@ def test_beyond_suite_defines_paper_and_tether_pairs(tmp_path: Path) -> None:
     assert list(doc["conditions"]) == ["lshape paper", "lshape tether"]
 
 
+@pytest.mark.e2e
 def test_only_that_matches_nothing_is_a_usage_error() -> None:
     r = relayswarm("experiment", "buildings", "--only", "no such condition")
     assert r.returncode == 2 and "no condition matches" in r.stderr
@@ -147,6 +154,7 @@ def test_zenoh_overrides_go_through_a_scenario_file(tmp_path: Path) -> None:
     assert args[args.index("--scenario") + 1] == "open" and "--c" in args
 
 
+@pytest.mark.e2e
 def test_resume_reuses_finished_runs_and_tabulates_the_rest(tmp_path: Path) -> None:
     out = tmp_path / "abl"
     base = ("experiment", "ablations", "--max-time", "3", "--jobs", "1", "--out", str(out))

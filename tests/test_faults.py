@@ -598,6 +598,7 @@ print("stopped" if stop.is_set() else "not stopped", flush=True)
 """
 
 
+@pytest.mark.e2e
 def test_a_signal_that_lands_while_the_stop_events_lock_is_held_still_stops() -> None:
     """The handler must not take the Event's lock: a world hung so, SIGTERMed twice in a row.
 

@@ -209,6 +209,7 @@ RUN = ("--robots", "4", "--max-time", "20", "--seed", "5")
 
 @pytest.mark.multihost
 @pytest.mark.timeout(180)
+@pytest.mark.e2e
 def test_world_router_and_agents_on_four_hosts_match_a_single_host_run(
     hosts: Hosts, procs: Procs, tmp_path: Path
 ) -> None:
@@ -273,6 +274,7 @@ def test_world_router_and_agents_on_four_hosts_match_a_single_host_run(
         assert a.wait(timeout=30) == 0, procs.all_logs()
 
 
+@pytest.mark.e2e
 def test_the_namespace_test_is_skipped_with_its_reason_when_not_root() -> None:
     """Without root the netns test reports a skip and why, never a silent pass."""
     code = (

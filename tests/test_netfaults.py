@@ -427,6 +427,7 @@ def _figures(name: str, **figures: object) -> None:
 
 @pytest.mark.multihost
 @pytest.mark.timeout(120)
+@pytest.mark.e2e
 def test_realtime_over_a_lossy_delayed_link_still_deploys(net: Net) -> None:
     net.add_loss(LOSS)
     outcome, _ = net.run(
@@ -462,6 +463,7 @@ def test_realtime_over_a_lossy_delayed_link_still_deploys(net: Net) -> None:
 
 @pytest.mark.multihost
 @pytest.mark.timeout(120)
+@pytest.mark.e2e
 def test_lockstep_over_a_lossy_delayed_link_equals_inproc(net: Net) -> None:
     run_args = ("--scenario", str(_patient(net.tmp)), "--max-time", str(LOCKSTEP_MAX_T))
     ref = _inproc(net, "ref", *run_args)
@@ -492,6 +494,7 @@ def test_lockstep_over_a_lossy_delayed_link_equals_inproc(net: Net) -> None:
 
 @pytest.mark.multihost
 @pytest.mark.timeout(120)
+@pytest.mark.e2e
 def test_realtime_survives_a_short_partition(net: Net) -> None:
     outcome, window = net.run(
         *("--scenario", str(_realtime(net.tmp)), "--max-time", str(REALTIME_MAX_T)),
@@ -529,6 +532,7 @@ def test_realtime_survives_a_short_partition(net: Net) -> None:
 
 @pytest.mark.multihost
 @pytest.mark.timeout(120)
+@pytest.mark.e2e
 def test_lockstep_survives_a_short_partition_and_still_equals_inproc(net: Net) -> None:
     # 300 ticks, cut at tick 10: on a clean link the rest takes ~1 s, far longer than it takes
     # to see tick 10 and cut the link (75 ticks cut at t = 5 s finished first under load)
@@ -577,6 +581,7 @@ def _echo_server() -> tuple[socket.socket, int]:
 
 
 @pytest.mark.timeout(60)
+@pytest.mark.e2e
 def test_the_delay_proxy_delays_each_way_and_never_reorders(tmp_path: Path) -> None:
     """The proxy the bad-link tests rely on: 30-70 ms each way, the stream intact and in order."""
     _, echo_port = _echo_server()

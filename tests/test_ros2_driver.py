@@ -354,6 +354,7 @@ def test_open_without_a_robot_says_what_is_missing(endpoint: str) -> None:
 # ---------------------------------------------------------------- the command line
 
 
+@pytest.mark.e2e
 def test_drivers_command_lists_sim_and_ros2() -> None:
     out = subprocess.run([*CLI, "drivers"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
@@ -362,6 +363,7 @@ def test_drivers_command_lists_sim_and_ros2() -> None:
     assert set(registry.available()) >= {"sim", "ros2"}
 
 
+@pytest.mark.e2e
 def test_agent_cli_usage_errors(tmp_path: Path) -> None:
     def agent(*args: str) -> subprocess.CompletedProcess[str]:
         return subprocess.run([*CLI, "agent", *args], capture_output=True, text=True, timeout=60)
@@ -374,6 +376,7 @@ def test_agent_cli_usage_errors(tmp_path: Path) -> None:
     assert out.returncode == 2 and "robot_id" in out.stderr
 
 
+@pytest.mark.e2e
 def test_agent_cli_drives_the_fake_robot(endpoint: str, tmp_path: Path) -> None:
     cfg = tmp_path / "robot.toml"
     cfg.write_text(

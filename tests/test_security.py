@@ -165,6 +165,7 @@ def _marker(pub: Any, inbox: Inbox, key: str, what: str) -> None:
 # ---------------------------------------------------------------- certificates
 
 
+@pytest.mark.e2e
 def test_certs_command_makes_a_ca_and_one_certificate_per_party(tmp_path: Path) -> None:
     d = tmp_path / "pki"
     r = relayswarm("certs", str(d), "--robots", "3", timeout=60)
@@ -222,6 +223,7 @@ def test_acl_grants_robot_k_only_its_own_keys() -> None:
 # ---------------------------------------------------------------- who may connect
 
 
+@pytest.mark.e2e
 def test_a_session_without_the_runs_certificate_cannot_connect(
     router: Router, pki: dict[str, Path]
 ) -> None:
@@ -249,6 +251,7 @@ def test_a_session_without_the_runs_certificate_cannot_connect(
     assert world.info.routers_zid()
 
 
+@pytest.mark.e2e
 def test_right_ca_unknown_name_connects_but_exchanges_nothing(router: Router) -> None:
     world, intruder, r1 = router.open("world"), router.open("intruder"), router.open("robot-1")
     cmds, mine = Inbox(), Inbox()
@@ -391,6 +394,7 @@ def _attack(router: Router) -> Figures:
     return fig
 
 
+@pytest.mark.e2e
 def test_robot_2_cannot_command_robot_3_nor_read_its_sensors(
     router: Router, tmp_path: Path
 ) -> None:
@@ -416,6 +420,7 @@ def test_robot_2_cannot_command_robot_3_nor_read_its_sensors(
     print(json.dumps(figures, indent=2))
 
 
+@pytest.mark.e2e
 def test_control_without_acl_the_same_attack_succeeds(open_router: Router) -> None:
     """Mutual TLS alone authenticates but does not authorise: the ACL is what blocks."""
     fig = _attack(open_router)
@@ -429,6 +434,7 @@ def test_control_without_acl_the_same_attack_succeeds(open_router: Router) -> No
     assert fig.delivered["claim id 3 (world/claim/3, world/claim?id=3)"] == 2
 
 
+@pytest.mark.e2e
 def test_robot_2_cannot_claim_robot_3s_id_and_robot_3_claims_it_at_once(router: Router) -> None:
     """One claim key per robot: robot K's certificate may query `world/claim/K` only.
 
@@ -571,6 +577,7 @@ def test_secure_run_finishes_with_the_insecure_result_and_only_the_router_listen
     assert conf["transport"]["link"]["tls"]["enable_mtls"] is True
 
 
+@pytest.mark.e2e
 def test_secure_options_are_checked_before_anything_starts(tmp_path: Path) -> None:
     r = relayswarm("run", "--secure", "--transport", "inproc", "--robots", "2", timeout=60)
     assert r.returncode == 2 and "--secure needs --transport zenoh" in r.stderr

@@ -82,6 +82,7 @@ def _waiting_agent(rid: int, ep: str) -> tuple[int, list[str]]:
     return rid, [*args, "--claim-timeout", "600"]
 
 
+@pytest.mark.e2e
 def test_forked_agents_are_their_own_killable_processes(group: ProcessGroup, endpoint: str) -> None:
     assert group.spawner is not None
     spawner_pid = group.spawner.proc.pid
@@ -118,6 +119,7 @@ def test_forked_agents_are_their_own_killable_processes(group: ProcessGroup, end
     assert _alive(family) == []
 
 
+@pytest.mark.e2e
 def test_an_agents_exit_status_and_log_come_through(group: ProcessGroup) -> None:
     child: Child = group.spawn("agent", 1, ["agent", "--zenoh-mode", "bogus"])
     wait_for(lambda: child.proc.poll() is not None, 60, "the agent to exit")
@@ -125,6 +127,7 @@ def test_an_agents_exit_status_and_log_come_through(group: ProcessGroup) -> None
     assert "--zenoh-mode" in child.log.read_text()
 
 
+@pytest.mark.e2e
 def test_a_dead_spawner_is_a_clear_error(group: ProcessGroup) -> None:
     assert group.spawner is not None
     group.spawner.proc.kill()
