@@ -1,0 +1,112 @@
+"""In-process run speed: the default office scenario for a fixed number of ticks, by part.
+
+    python bench/inproc.py [--json F] [--ticks T] [--robots N] [--scenario S] [--bearing B]
+
+The loop is :func:`relayswarm.inproc.run_inproc`'s, with a CPU timer (``time.thread_time``)
+around each part of a tick: the world (observations, step, the episode's metrics), the robots'
+steps (``Controller.step``, all of them), and the codec (encoding and decoding every
+observation and command, as the in-process transport does). Prints ticks per second (wall) and
+CPU ms per tick of each part, and writes them with ``--json F``. The first ``--warmup`` ticks
+are run but not timed. Run it on an idle machine; say so when it was not.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+from _common import ROOT  # noqa: F401  (puts this source tree first on the path)
+
+from agent.controller import Controller
+from common import scenario as scen
+from common.messages import Command, Observation, decode, encode
+from relayswarm.inproc import build_episode
+from worldserver.maps import load_map
+
+
+def run(scenario: str, robots: int | None, bearing: str | None, ticks: int, warmup: int) -> dict:
+    """Time ``ticks`` ticks after ``warmup`` untimed ones; CPU ms per tick by part."""
+    overrides: dict[str, object] = {"max_time_s": 1e9}
+    if robots is not None:
+        overrides["robots"] = robots
+    if bearing is not None:
+        overrides["controller.bearing"] = bearing
+    sc = scen.load(scenario).with_overrides(**overrides)
+    episode = build_episode(sc, load_map(sc.map), [])
+    world = episode.world
+    controllers = {rid: Controller(sc.controller, rid, sc.seed, sc.dt_s) for rid in world.robot_ids}
+    cpu = time.thread_time
+    parts = {"world": 0.0, "robots": 0.0, "codec": 0.0}
+    start = wall = 0.0
+    for tick in range(warmup + ticks):
+        if tick == warmup:
+            parts = dict.fromkeys(parts, 0.0)
+            wall = time.perf_counter()
+            start = cpu()
+        t0 = cpu()
+        observations = world.observations()
+        t1 = cpu()
+        parts["world"] += t1 - t0
+        commands: dict[int, Command] = {}
+        for rid, obs in observations.items():
+            ctl = controllers[rid]
+            a = cpu()
+            seen = decode(encode(obs), Observation)
+            b = cpu()
+            cmd = ctl.step(seen)
+            c = cpu()
+            commands[rid] = decode(encode(cmd), Command)
+            d = cpu()
+            episode.behaviour_sets[rid] = ctl.behaviour_set
+            parts["codec"] += (b - a) + (d - c)
+            parts["robots"] += c - b
+        t2 = cpu()
+        world.step(commands)
+        episode.after_step()
+        parts["world"] += cpu() - t2
+    wall = time.perf_counter() - wall
+    total = cpu() - start
+    per_tick = {k: 1e3 * v / ticks for k, v in parts.items()}
+    per_tick["other"] = 1e3 * total / ticks - sum(per_tick.values())
+    return {
+        "scenario": scenario,
+        "robots": len(controllers),
+        "bearing": sc.controller.bearing,
+        "ticks": ticks,
+        "ticks_per_s": round(ticks / wall, 1),
+        "cpu_ms_per_tick": round(1e3 * total / ticks, 3),
+        **{f"{k}_ms_per_tick": round(v, 3) for k, v in per_tick.items()},
+        "robot_step_us": round(1e3 * per_tick["robots"] / len(controllers), 1),
+        "load_average_1min": round(os.getloadavg()[0], 2),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", type=Path)
+    ap.add_argument("--scenario", default="office")
+    ap.add_argument("--robots", type=int)
+    ap.add_argument("--bearing", choices=("pf", "oracle"))
+    ap.add_argument("--ticks", type=int, default=3000)
+    ap.add_argument("--warmup", type=int, default=200)
+    args = ap.parse_args()
+    fig = run(args.scenario, args.robots, args.bearing, args.ticks, args.warmup)
+    print(
+        f"in-process {fig['scenario']}, {fig['robots']} robots, {fig['bearing']}, "
+        f"{fig['ticks']} ticks (load {fig['load_average_1min']})"
+    )
+    print(f"{'ticks/s':<28}{fig['ticks_per_s']:>10.1f}")
+    print(f"{'CPU ms / tick':<28}{fig['cpu_ms_per_tick']:>10.3f}")
+    for part in ("world", "robots", "codec", "other"):
+        print(f"{'  ' + part:<28}{fig[part + '_ms_per_tick']:>10.3f}")
+    print(f"{'robot step us (each)':<28}{fig['robot_step_us']:>10.1f}")
+    if args.json is not None:
+        args.json.write_text(json.dumps(fig, indent=2) + "\n")
+        print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()
