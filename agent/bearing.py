@@ -89,6 +89,11 @@ def make_estimator(
 
 _TWO_PI = 2.0 * math.pi
 
+try:  # np.einsum without its Python wrapper (a third of its cost on these small arrays)
+    from numpy._core.multiarray import c_einsum as _einsum
+except ImportError:  # pragma: no cover - another numpy layout
+    _einsum = np.einsum
+
 
 class OracleBearings:
     """True bearing plus Gaussian noise; a neighbour missing from the truth keeps its estimate."""
@@ -176,6 +181,7 @@ class ParticleBearings:
         self._slope = 5.0 * radio.exponent  # rssi = p0 - 5 n log10(d^2)
         self._min_d2 = radio.min_distance_m**2
         self._fresh = max(1, round(FRESH_FRACTION * particles))
+        self._log_spread = rssi_sigma_db * math.log(10.0) / (10.0 * radio.exponent)  # of ln d
         self.ids: list[int] = []
         self.positions = np.zeros((0, particles, 2))  # (K, P, 2), robot frame, metres
         self.weights = np.zeros((0, particles))  # (K, P), rows sum to 1
@@ -197,14 +203,16 @@ class ParticleBearings:
         in place where it helps): it runs every tick on every robot.
         """
         k, p = self.weights.shape
-        pos, w = self.positions, self.weights
+        w = self.weights
         # predict: p' = R(-dtheta) (p - d), as row vectors p @ R(dtheta) - d @ R(dtheta),
         # plus the neighbour's own motion: uniform in +-q per axis
         dx, dy, dth = odometry
         c, s = math.cos(dth), math.sin(dth)
         rot = np.array([[c, -s], [s, c]])
         shift = -np.array([dx, dy]) @ rot - self._q
-        pos @= rot
+        # one (K P, 2) @ (2, 2) product: the same BLAS kernel and bits as K stacked ones, faster
+        pos = (self.positions.reshape(-1, 2) @ rot).reshape(k, p, 2)
+        self.positions = pos
         noise = self._rng.random((k, p, 2))
         noise *= 2.0 * self._q
         # per axis, not `noise += shift`: broadcasting a (2,) over the last axis runs numpy's
@@ -218,8 +226,9 @@ class ParticleBearings:
         heard = ~np.isnan(rssi)
         scale = np.where(heard, self._slope / self._sigma, 0.0)[:, None]
         offset = np.where(heard, (rssi - self._radio.p0_dbm) / self._sigma, 0.0)[:, None]
-        x, y = pos[..., 0], pos[..., 1]
-        r = np.maximum(x * x + y * y, self._min_d2)
+        np.square(pos, out=noise)  # x * x and y * y, contiguous (noise is spent)
+        r = noise[..., 0] + noise[..., 1]
+        np.maximum(r, self._min_d2, out=r)
         np.log10(r, out=r)
         r *= scale
         r += offset
@@ -229,12 +238,12 @@ class ParticleBearings:
         r *= -0.5
         w *= np.exp(r, out=r)
         total = w.sum(axis=1, keepdims=True)
-        if not np.all(total > 0.0):  # every particle implausible: keep the cloud, reset weights
+        if not total.min() > 0.0:  # every particle implausible: keep the cloud, reset weights
             w[(total <= 0.0).ravel()] = 1.0
             total = w.sum(axis=1, keepdims=True)
         w /= total
         # resample the rows whose effective sample size fell below P/2
-        degenerate = np.flatnonzero(np.einsum("kp,kp->k", w, w) > 2.0 / p)
+        degenerate = np.flatnonzero(_einsum("kp,kp->k", w, w) > 2.0 / p)
         if degenerate.size:
             idx = systematic_resample_rows(w[degenerate], self._rng.random(degenerate.size))
             cloud = pos[degenerate[:, None], idx]  # the resampled rows, worked on as one copy
@@ -243,11 +252,11 @@ class ParticleBearings:
             jitter[..., 0] *= spread[:, 0:1]  # per axis, for the reason given above
             jitter[..., 1] *= spread[:, 1:2]
             cloud += jitter
-            cloud[:, : self._fresh] = self._ring(rssi[degenerate], self._fresh)
+            self._ring(rssi[degenerate], self._fresh, out=cloud[:, : self._fresh])
             pos[degenerate] = cloud
             w[degenerate] = 1.0 / p
         # bearing of the weighted mean position
-        mean = np.einsum("kp,kpi->ki", w, pos)
+        mean = _einsum("kp,kpi->ki", w, pos)
         return np.arctan2(mean[:, 1], mean[:, 0])
 
     def _membership(self, rssi: dict[int, float], present: Collection[int]) -> None:
@@ -265,13 +274,17 @@ class ParticleBearings:
         )
         self.ids = ids + new
 
-    def _ring(self, rssi: np.ndarray, n: int) -> np.ndarray:
+    def _ring(self, rssi: np.ndarray, n: int, out: np.ndarray | None = None) -> np.ndarray:
         """n particles per reading on a ring at its nominal distance, bearings uniform: (len, n, 2).
 
-        The radius is spread log-normally by the assumed RSSI noise.
+        The radius is spread log-normally by the assumed RSSI noise. ``out``: write them there.
         """
         d0 = np.asarray(self._radio.distance(rssi), dtype=float).reshape(-1, 1)
-        log_spread = self._sigma * math.log(10.0) / (10.0 * self._radio.exponent)  # sigma of ln d
-        radius = d0 * np.exp(self._rng.normal(0.0, log_spread, (d0.shape[0], n)))
+        radius = np.exp(self._rng.normal(0.0, self._log_spread, (d0.shape[0], n)))
+        radius *= d0
         angle = self._rng.uniform(-np.pi, np.pi, (d0.shape[0], n))
-        return np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=-1)
+        if out is None:
+            out = np.empty((d0.shape[0], n, 2))
+        np.multiply(radius, np.cos(angle), out=out[..., 0])
+        np.multiply(radius, np.sin(angle), out=out[..., 1])
+        return out
