@@ -1,8 +1,11 @@
 """The in-process transport: the same World and the same Controller, one process, no zenoh.
 
-Every observation and command still goes through the wire codec, so a robot sees exactly the
-bytes-equivalent of what it would get over zenoh; in lockstep the two transports give the same
-run for a seed. Used for fast sweeps and tests.
+The world hands each controller its Observation object as it is, and takes the Command back
+the same way: the world builds them of plain ints, floats, tuples and dicts, which is exactly
+what the wire codec gives back after a round trip (``codec=True`` does the round trip anyway,
+and tests/test_inproc.py checks both give the same run), so a robot sees what it would get
+over zenoh and in lockstep the two transports give the same run for a seed. Skipping the codec
+saves about 10 % of an office run's CPU. Used for fast sweeps and tests.
 """
 
 from __future__ import annotations
@@ -31,12 +34,14 @@ def run_inproc(
     progress: Callable[[Episode], None] | None = None,
     stop_requested: Callable[[], bool] = lambda: False,
     observer: Callable[[Episode, Mapping[int, Controller]], None] | None = None,
+    codec: bool = False,
 ) -> float:
     """Run the episode to its end; return the wall seconds from tick 0.
 
     ``observer`` (optional) sees the world and every controller after the controllers stepped
     and before the world moves, i.e. the state the observations of this tick were taken from;
-    it must only read (the bearing-error ablation uses it).
+    it must only read (the bearing-error ablation uses it). ``codec``: pass every observation
+    and command through the wire codec, as the zenoh transport does (the same run, slower).
     """
     sc = episode.scenario
     world = episode.world
@@ -49,8 +54,11 @@ def run_inproc(
         commands: dict[int, Command] = {}
         for rid, obs in world.observations().items():
             ctl = controllers[rid]
-            cmd = ctl.step(decode(encode(obs), Observation))
-            commands[rid] = decode(encode(cmd), Command)
+            if codec:
+                cmd = decode(encode(ctl.step(decode(encode(obs), Observation))), Command)
+            else:
+                cmd = ctl.step(obs)
+            commands[rid] = cmd
             episode.behaviour_sets[rid] = ctl.behaviour_set
         if observer is not None:
             observer(episode, controllers)
