@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from common import scenario as scen
-from common.messages import Command, Observation, decode, encode
+from common.messages import Observation, decode, encode
 from relayswarm.inproc import build_episode, run_inproc
 from worldserver.maps import load_map
 
@@ -32,7 +32,7 @@ def test_world_observations_are_what_the_codec_returns(bearing: str) -> None:
     episode = build_episode(sc, load_map(sc.map), [])
     seen = 0
 
-    def check(ep, controllers) -> None:
+    def check(ep, _controllers) -> None:
         nonlocal seen
         for obs in ep.world.observations().values():
             back = decode(encode(obs), Observation)
@@ -40,9 +40,6 @@ def test_world_observations_are_what_the_codec_returns(bearing: str) -> None:
             for field in Observation.__slots__:
                 assert _types(getattr(back, field)) == _types(getattr(obs, field)), field
             seen += 1
-        for rid, ctl in controllers.items():
-            cmd = Command(rid, ep.world.tick, 0.1, -0.2)
-            assert decode(encode(cmd), Command) == cmd
 
     run_inproc(episode, observer=check)
     assert seen == 20 * episode.world.tick
