@@ -70,6 +70,13 @@ class RobotConfig(_Frozen):
         le=60,
         description="realtime: a base that has had no command for this long (wall clock) stops",
     )
+    spawn_area_per_robot_m2: float | None = Field(
+        None,
+        gt=0,
+        le=10000,
+        description="grow the map's spawn area (about its centroid) to at least this much per "
+        "robot when it is smaller; unset: the map's spawn as it is",
+    )
 
 
 class ControllerConfig(_Frozen):

@@ -76,13 +76,14 @@ def test_bad_maps_exit_2(tmp_path: Path) -> None:
 def test_more_robots_than_the_spawn_holds_is_a_clear_error_in_both_transports(
     tmp_path: Path,
 ) -> None:
-    args = ("--scenario", "open", "--robots", "50", "--max-time", "1")
+    # the office's spawn is drawn for its floor (the open scenario's grows with N instead)
+    args = ("--scenario", "office", "--robots", "50", "--max-time", "1")
     r = relayswarm("run", "--transport", "inproc", *args, "--out", str(tmp_path / "i"))
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip().splitlines() == [
-        "error: cannot place 50 robots in the spawn area of map 'open' (38.2 m^2) at least 1 m "
-        "apart, 0.3 m clear of walls and away from the base: only 31 fit (fewer robots or a "
-        "larger spawn)"
+        "error: cannot place 50 robots in the spawn area of map 'office' (16.0 m^2) at least "
+        "0.6 m apart, 0.2 m clear of walls and away from the base: at most 36 fit (--robots 36 "
+        "or fewer, or a larger spawn: robot.spawn_area_per_robot_m2 grows it with N)"
     ]
     # over zenoh the world process finds it: the launcher names the world and quotes it
     r = relayswarm("run", *args, "--out", str(tmp_path / "z"))

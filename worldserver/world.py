@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 import shapely
+import shapely.affinity
 from scipy.spatial import cKDTree
 
 from common.messages import Command, Observation, RobotState
@@ -64,6 +65,18 @@ CONTACT_TOL_M = 1e-9  # a final position this much inside a contact still counts
 NEIGHBOUR_SKIN_M = 0.5  # candidate pairs are rebuilt only after some node moved half of this
 _SPAWN_BATCH = 64
 _SPAWN_MAX_TRIES_PER_ROBOT = 400
+
+
+def grown_spawn(spawn: shapely.Polygon, n: int, per_robot_m2: float | None) -> shapely.Polygon:
+    """The spawn area, scaled about its centroid to ``n * per_robot_m2`` when it is smaller.
+
+    So a scenario can take any number of robots (the open space: up to thousands) while a
+    spawn that already holds them stays exactly as drawn, and so do the runs started from it.
+    """
+    if per_robot_m2 is None or spawn.area >= n * per_robot_m2:
+        return spawn
+    f = math.sqrt(n * per_robot_m2 / spawn.area)
+    return shapely.affinity.scale(spawn, f, f, origin="centroid")
 
 
 class World:
@@ -122,7 +135,7 @@ class World:
         m = self.map
         r = self.radius
         spacing = max(self.scenario.robot.spawn_spacing_m, 2 * r + 1e-6)
-        spawn = m.spawn
+        spawn = grown_spawn(m.spawn, self.n_robots, self.scenario.robot.spawn_area_per_robot_m2)
         shapely.prepare(spawn)
         solids = shapely.union_all([s.footprint for s in m.solids]) if m.solids else None
         minx, miny, maxx, maxy = spawn.bounds
@@ -166,7 +179,8 @@ class World:
             raise SpawnError(
                 f"cannot place {self.n_robots} robots in the spawn area of map {m.name!r} "
                 f"({spawn.area:.1f} m^2) at least {spacing:g} m apart, {r:g} m clear of walls and "
-                f"away from the base: only {len(accepted)} fit (fewer robots or a larger spawn)"
+                f"away from the base: at most {len(accepted)} fit (--robots {len(accepted)} or "
+                "fewer, or a larger spawn: robot.spawn_area_per_robot_m2 grows it with N)"
             )
         return np.array(accepted)
 
