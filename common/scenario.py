@@ -13,9 +13,16 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
-from common.radio import NominalRadio
+from common.radio import FREE_SPACE_EXPONENT, NominalRadio
 
 BUILTIN_SCENARIOS = ("open", "office", "corridor", "twocorridor", "lshape")
 
@@ -28,25 +35,92 @@ class _Frozen(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-class RadioConfig(_Frozen):
-    """The world's channel: log-distance path loss + multi-wall attenuation + shadowing."""
+WALL_MATERIALS_DB = {"light": 3.4, "heavy": 6.9}  # COST 231 multi-wall model, dB per crossing
+RADIO_PRESETS_PACKAGE = "relayswarm.radios"  # one TOML file per `--radio NAME`
 
+
+class RadioConfig(_Frozen):
+    """The world's channel: log-distance path loss + multi-wall attenuation + shadowing.
+
+    Shadowing has two parts (worldserver/radio.py): a static, spatially correlated field of
+    ``static_sigma_db`` (the building's: fixed for a map and seed, decorrelating over
+    ``decorrelation_m`` when either end moves) and a temporal part of ``shadowing_sigma_db``
+    drawn afresh per reading. ``preset`` names the `--radio` preset these values came from
+    (``relayswarm/radios/NAME.toml``); ``kind`` is the scenario's own values.
+    """
+
+    preset: str = Field("kind", description="the --radio preset (relayswarm/radios/NAME.toml)")
     range_m: float = Field(
-        20.0, gt=0, le=10_000, description="nominal radio range; sensitivity = nominal RSSI here"
+        20.0,
+        gt=0,
+        le=10_000,
+        description="free-space-equivalent range: sensitivity = nominal (exponent 2) RSSI here, "
+        "unless receiver_sensitivity_dbm is given",
+    )
+    receiver_sensitivity_dbm: float | None = Field(
+        None, ge=-150, le=50, description="receiver sensitivity in dBm (None: from range_m)"
     )
     p0_dbm: float = Field(-40.0, ge=-150, le=50, description="RSSI at 1 m")
     path_loss_exponent: float = Field(2.0, ge=1.0, le=6.0)
     wall_attenuation_db: float = Field(
-        4.0, ge=0, le=100, description="per wall crossed unless the map says otherwise"
+        4.0,
+        ge=0,
+        le=100,
+        description="per wall crossed unless the map says otherwise; dB or a COST 231 material "
+        "name (light 3.4, heavy 6.9)",
     )
-    shadowing_sigma_db: float = Field(2.0, ge=0, le=20)
+    shadowing_sigma_db: float = Field(
+        2.0, ge=0, le=20, description="temporal shadowing: drawn afresh for every reading"
+    )
+    static_sigma_db: float = Field(
+        0.0, ge=0, le=20, description="static shadowing field (the building's), dB"
+    )
+    decorrelation_m: float = Field(
+        4.0, gt=0, le=1000, description="the static field's correlation length L: exp(-d / L)"
+    )
+    coverage_grid_m: float = Field(
+        1.0, ge=0.1, le=50, description="grid step of the signal-coverage metric"
+    )
+
+    @field_validator("wall_attenuation_db", mode="before")
+    @classmethod
+    def _wall_material(cls, value: Any) -> Any:
+        if isinstance(value, str):
+            if value not in WALL_MATERIALS_DB:
+                raise ValueError(
+                    f"a number of dB or one of {', '.join(WALL_MATERIALS_DB)}, got {value!r}"
+                )
+            return WALL_MATERIALS_DB[value]
+        return value
 
     def nominal(self) -> NominalRadio:
+        """The free-space curve (exponent 2) that turns range_m and the agents' metres into dBm.
+
+        It ignores ``path_loss_exponent`` on purpose (DESIGN section 7); the world's own
+        range is :attr:`mean_range_m`.
+        """
         return NominalRadio(p0_dbm=self.p0_dbm)
 
     @property
     def sensitivity_dbm(self) -> float:
+        """What a receiver hears down to: receiver_sensitivity_dbm, else nominal RSSI at range_m."""
+        if self.receiver_sensitivity_dbm is not None:
+            return self.receiver_sensitivity_dbm
         return self.nominal().threshold(self.range_m)
+
+    @property
+    def mean_range_m(self) -> float:
+        """Distance at which the world's mean channel without walls reaches sensitivity.
+
+        p0 - 10 n log10(d) = sensitivity, with the channel's own exponent n: this is the radius
+        of the disc-coverage metric. With the free-space exponent and no
+        receiver_sensitivity_dbm it is range_m itself (returned exactly, so the paper's disc
+        coverage does not move).
+        """
+        if self.receiver_sensitivity_dbm is None and self.path_loss_exponent == FREE_SPACE_EXPONENT:
+            return self.range_m
+        headroom = self.p0_dbm - self.sensitivity_dbm
+        return float(10.0 ** (headroom / (10.0 * self.path_loss_exponent)))
 
 
 class RobotConfig(_Frozen):
@@ -147,6 +221,13 @@ class ControllerConfig(_Frozen):
     tether_margin_db: float = Field(
         2.0, ge=0, le=30, description="a tethered link is lost below S_a minus this"
     )
+    # radio presets (relayswarm/radios/*.toml) give the thresholds as link-quality levels in
+    # dBm, as a user of a real radio would; when set they replace the metres above
+    aggregation_dbm: float | None = Field(None, ge=-150, le=50, description="S_a in dBm")
+    dispersion_dbm: float | None = Field(None, ge=-150, le=50, description="S_d in dBm")
+    random_walk_dbm: float | None = Field(
+        None, ge=-150, le=50, description="'too close' threshold in dBm"
+    )
 
     @model_validator(mode="after")
     def _thresholds_ordered(self) -> ControllerConfig:
@@ -154,6 +235,12 @@ class ControllerConfig(_Frozen):
             raise ValueError(
                 "thresholds must satisfy random_walk_m < dispersion_m <= aggregation_m, got "
                 f"{self.random_walk_m}, {self.dispersion_m}, {self.aggregation_m}"
+            )
+        s_a, s_d, s_rw = self.thresholds_dbm()
+        if not s_rw > s_d >= s_a:
+            raise ValueError(
+                "thresholds in dBm must satisfy random_walk > dispersion >= aggregation, got "
+                f"{s_rw:g}, {s_d:g}, {s_a:g}"
             )
         lo, hi = self.wall_follow_turn_deg
         if not 0 <= lo <= hi <= 180:
@@ -163,12 +250,16 @@ class ControllerConfig(_Frozen):
         return self
 
     def thresholds_dbm(self) -> tuple[float, float, float]:
-        """(S_a, S_d, S_rw) in dBm."""
+        """(S_a, S_d, S_rw) in dBm: the dBm fields where given, else the metres made nominal."""
         radio = NominalRadio(p0_dbm=self.p0_dbm)
+
+        def level(dbm: float | None, metres: float) -> float:
+            return radio.threshold(metres) if dbm is None else dbm
+
         return (
-            radio.threshold(self.aggregation_m),
-            radio.threshold(self.dispersion_m),
-            radio.threshold(self.random_walk_m),
+            level(self.aggregation_dbm, self.aggregation_m),
+            level(self.dispersion_dbm, self.dispersion_m),
+            level(self.random_walk_dbm, self.random_walk_m),
         )
 
 
@@ -232,9 +323,63 @@ def _format(err: ValidationError, source: str) -> str:
     return f"{source}: {loc}: {' '.join(msg.split())}"
 
 
+# the controller keys a radio preset may set (reset to their defaults when --radio switches)
+PRESET_CONTROLLER_KEYS = ("p0_dbm", "aggregation_dbm", "dispersion_dbm", "random_walk_dbm")
+
+
+def radio_presets() -> tuple[str, ...]:
+    """The names `--radio` accepts: one TOML file each in relayswarm/radios/."""
+    folder = resources.files(RADIO_PRESETS_PACKAGE)
+    return tuple(
+        sorted(f.name[: -len(".toml")] for f in folder.iterdir() if f.name.endswith(".toml"))
+    )
+
+
+def radio_preset(name: str) -> dict[str, dict[str, Any]]:
+    """A preset's ``[radio]`` and ``[controller]`` tables; an unknown name lists the known ones."""
+    known = radio_presets()
+    if name not in known:
+        raise ScenarioError(f"unknown radio preset {name!r}: use one of {', '.join(known)}")
+    text = resources.files(RADIO_PRESETS_PACKAGE).joinpath(f"{name}.toml").read_text()
+    data = tomllib.loads(text)
+    return {"radio": dict(data.get("radio", {})), "controller": dict(data.get("controller", {}))}
+
+
+def _with_preset(data: dict[str, Any]) -> dict[str, Any]:
+    """A scenario's data with its ``radio.preset`` filled in under the keys it gives itself."""
+    radio = data.get("radio")
+    if not isinstance(radio, dict) or not isinstance(radio.get("preset"), str):
+        return data  # no preset named (or not a name: validation says what is wrong)
+    preset = radio_preset(radio["preset"])
+    out = dict(data)
+    out["radio"] = preset["radio"] | radio | {"preset": radio["preset"]}
+    controller = data.get("controller", {})
+    if preset["controller"] and isinstance(controller, dict):
+        out["controller"] = preset["controller"] | controller
+    return out
+
+
+def with_radio(sc: Scenario, name: str) -> Scenario:
+    """`--radio NAME`: the scenario with that preset's channel and controller thresholds.
+
+    The scenario's own preset is left as it is (so `--radio kind` on a built-in scenario is
+    exactly that scenario); another one replaces the whole ``[radio]`` table (the preset over
+    the defaults) and the controller keys presets set (:data:`PRESET_CONTROLLER_KEYS`).
+    """
+    preset = radio_preset(name)
+    if name == sc.radio.preset:
+        return sc
+    data = sc.model_dump()
+    data["radio"] = {"preset": name}
+    defaults = ControllerConfig().model_dump()
+    data["controller"] |= {k: defaults[k] for k in PRESET_CONTROLLER_KEYS}
+    data["controller"] |= preset["controller"]
+    return from_dict(data, source=f"radio preset {name!r}")
+
+
 def from_dict(data: dict[str, Any], source: str = "scenario") -> Scenario:
     try:
-        return Scenario.model_validate(data)
+        return Scenario.model_validate(_with_preset(data))
     except ValidationError as err:
         raise ScenarioError(_format(err, source)) from None
 

@@ -86,6 +86,14 @@ ExplorationOpt = Annotated[
 FailOpt = Annotated[
     list[str] | None, typer.Option("--fail", help="K@T: SIGKILL robot K's process at sim time T")
 ]
+RadioOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--radio",
+        help="the channel preset: kind (the scenario's own, default), measured-office, "
+        "itu-office (relayswarm/radios/NAME.toml)",
+    ),
+]
 RunIdOpt = Annotated[str | None, typer.Option("--run-id", help="the <run> part of every key")]
 ListenOpt = Annotated[
     list[str] | None,
@@ -159,6 +167,7 @@ def run(
     listen: ListenOpt = None,
     connect: ConnectOpt = None,
     fail: FailOpt = None,
+    radio: RadioOpt = None,
     out: Annotated[
         Path | None, typer.Option(help="output folder (default: a new folder under ./runs/)")
     ] = None,
@@ -189,6 +198,7 @@ def run(
         closest_rule=closest_rule,
         exploration=exploration,
         fail=fail,
+        radio=radio,
     )
     try:
         sc, world_map, failures = resolve(opts)
@@ -297,6 +307,7 @@ def world(
     closest_rule: RuleOpt = None,
     exploration: ExplorationOpt = None,
     fail: FailOpt = None,
+    radio: RadioOpt = None,
     run_id: Annotated[
         str | None, typer.Option("--run-id", help="default: 'default', or the checkpoint's")
     ] = None,
@@ -350,6 +361,7 @@ def world(
         "--closest-rule": closest_rule,
         "--exploration": exploration,
         "--fail": fail or None,
+        "--radio": radio,
     }
     opts = _options(
         scenario=scenario or "office",
@@ -364,6 +376,7 @@ def world(
         closest_rule=closest_rule,
         exploration=exploration,
         fail=fail,
+        radio=radio,
     )
     try:
         checkpoint = None
@@ -634,6 +647,8 @@ SUITE_HELP = {
     "buildings": "20 robots with BS2 on corridor, twocorridor and lshape (office settings).",
     "beyond": "The office and the buildings: the paper's exploration vs controller.exploration "
     "= tether.",
+    "radio": "The office with BS1 and BS2 (oracle bearings) in the kind and measured-office "
+    "channels (issue 12); --radio puts every condition in one preset.",
 }
 
 
@@ -665,6 +680,7 @@ def _experiment_command(suite: str, default_runs: int) -> None:
                 help="reuse the finished runs in --out; tabulate every condition found there",
             ),
         ] = False,
+        radio: RadioOpt = None,
     ) -> None:
         from rich.console import Console
         from rich.progress import Progress
@@ -673,6 +689,10 @@ def _experiment_command(suite: str, default_runs: int) -> None:
 
         try:
             conditions = select(SUITES[suite], only or ())
+            if radio is not None:
+                from common.scenario import radio_preset
+
+                radio_preset(radio)  # an unknown name: one line listing the known ones
         except ValueError as err:
             raise _usage(str(err)) from None
         label = "experiment" if suite == "paper" else f"experiment-{suite}"
@@ -704,6 +724,7 @@ def _experiment_command(suite: str, default_runs: int) -> None:
                 progress=tick,
                 resume=resume,
                 tabulate=SUITES[suite],
+                radio=radio,
             )
         typer.echo((out_dir / "results.md").read_text())
         typer.echo(f"wrote {out_dir}/results.json, results.md and figures")
@@ -712,7 +733,13 @@ def _experiment_command(suite: str, default_runs: int) -> None:
     experiment_app.command(suite)(command)
 
 
-for _suite, _runs in (("paper", 10), ("ablations", 3), ("buildings", 3), ("beyond", 3)):
+for _suite, _runs in (
+    ("paper", 10),
+    ("ablations", 3),
+    ("buildings", 3),
+    ("beyond", 3),
+    ("radio", 10),
+):
     _experiment_command(_suite, _runs)
 
 

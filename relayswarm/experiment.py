@@ -47,6 +47,7 @@ class Condition:
     )  # metric -> (mean, std)
     groups: tuple[str, ...] = ()  # the tables (ablations) this condition is a row of
     bearing_error: bool = False  # sample the bearing estimates against the truth (inproc only)
+    radio: str | None = None  # a --radio preset for this condition (None: the scenario's)
 
 
 PAPER_C2 = 204_846.75
@@ -183,11 +184,25 @@ BEYOND = tuple(
     for label, over in (("paper", {}), ("tether", TETHER))
 )
 
+RADIO_GROUP = "radio: the office in the kind and measured-office channels (oracle bearings)"
+RADIO_SUITE = tuple(
+    Condition(
+        f"office {bs} {preset}",
+        "office",
+        {"controller.bs2": bs == "BS2", "controller.bearing": "oracle"},
+        groups=(RADIO_GROUP,),
+        radio=preset,
+    )
+    for preset in ("kind", "measured-office")
+    for bs in ("BS1", "BS2")
+)
+
 SUITES: dict[str, tuple[Condition, ...]] = {
     "paper": CONDITIONS,
     "ablations": ABLATIONS,
     "buildings": BUILDINGS,
     "beyond": BEYOND,
+    "radio": RADIO_SUITE,
 }
 
 
@@ -232,6 +247,8 @@ OPTIONAL_METRICS = (  # only in the rows of the conditions that measure them
     "bearing_error_p90_deg",
     "connected_coverage_m2",  # grouped suites: the area the base can actually reach
     "connected_coverage_fraction",
+    "signal_coverage_fraction",  # issue 12: through the world's own channel, on a grid
+    "connected_signal_coverage_fraction",
 )
 FLAGS = {"controller.c", "controller.bearing", "controller.bs2"}  # what `run` takes as options
 
@@ -269,7 +286,14 @@ def scenario_toml(data: dict[str, Any]) -> str:
     return "\n".join(top) + "\n" + "\n".join(tables) + "\n"
 
 
-def _zenoh_args(cond: Condition, seed: int, max_time: float | None, out: Path) -> list[str]:
+def _radio(cond: Condition, radio: str | None) -> str | None:
+    """The preset a run of ``cond`` uses: the experiment's --radio, else the condition's."""
+    return radio if radio is not None else cond.radio
+
+
+def _zenoh_args(
+    cond: Condition, seed: int, max_time: float | None, out: Path, radio: str | None = None
+) -> list[str]:
     """`relayswarm run` arguments: the paper's options as flags, any other override in a file."""
     scenario = scenario_ref(cond.scenario)
     over = dict(cond.overrides)
@@ -300,16 +324,23 @@ def _zenoh_args(cond: Condition, seed: int, max_time: float | None, out: Path) -
         args.append("--bs2" if over["controller.bs2"] else "--no-bs2")
     if max_time is not None:
         args += ["--max-time", str(max_time)]
+    if _radio(cond, radio) is not None:
+        args += ["--radio", str(_radio(cond, radio))]
     return args
 
 
 def run_one(
-    cond: Condition, seed: int, max_time: float | None, transport: str, out: Path
+    cond: Condition,
+    seed: int,
+    max_time: float | None,
+    transport: str,
+    out: Path,
+    radio: str | None = None,
 ) -> dict[str, Any]:
     """One run of one condition; writes its result.json and final.png under `out`."""
     out.mkdir(parents=True, exist_ok=True)
     if transport == "zenoh":
-        args = _zenoh_args(cond, seed, max_time, out)
+        args = _zenoh_args(cond, seed, max_time, out, radio)
         subprocess.run(args, check=True, capture_output=True, timeout=3600)
         return json.loads((out / "result.json").read_text())
     from common import scenario as scen
@@ -321,6 +352,8 @@ def run_one(
     if max_time is not None:
         over["max_time_s"] = max_time
     sc = scen.load(scenario_ref(cond.scenario)).with_overrides(**over)
+    if _radio(cond, radio) is not None:
+        sc = scen.with_radio(sc, str(_radio(cond, radio)))
     episode = build_episode(sc, load_map(sc.map), [])
     sampler = BearingErrorSampler() if cond.bearing_error else None
     wall = run_inproc(episode, observer=sampler)
@@ -333,9 +366,11 @@ def run_one(
     return finish(episode, out, extra | (sampler.summary() if sampler else {}))
 
 
-def _job(args: tuple[Condition, int, float | None, str, Path]) -> tuple[str, int, dict[str, Any]]:
-    cond, seed, max_time, transport, out = args
-    return cond.name, seed, run_one(cond, seed, max_time, transport, out)
+def _job(
+    args: tuple[Condition, int, float | None, str, Path, str | None],
+) -> tuple[str, int, dict[str, Any]]:
+    cond, seed, max_time, transport, out, radio = args
+    return cond.name, seed, run_one(cond, seed, max_time, transport, out, radio)
 
 
 def _row(result: dict[str, Any], grouped: bool = False) -> dict[str, Any]:
@@ -372,14 +407,17 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def _run_key(cond: Condition, max_time: float | None) -> dict[str, Any]:
-    """What makes a finished run reusable by --resume: the same condition and time limit."""
-    return {
+def _run_key(cond: Condition, max_time: float | None, radio: str | None = None) -> dict[str, Any]:
+    """What makes a finished run reusable by --resume: the same condition, time limit, radio."""
+    key = {
         "scenario": cond.scenario,
         "overrides": cond.overrides,
         "bearing_error": cond.bearing_error,
         "max_time_s": max_time,
     }
+    if _radio(cond, radio) is not None:  # absent for the scenario's own channel, as before
+        key["radio"] = _radio(cond, radio)
+    return key
 
 
 def _finished(run_dir: Path, key: dict[str, Any]) -> dict[str, Any] | None:
@@ -402,6 +440,7 @@ def run_experiment(
     progress: Callable[[str], None] | None = None,
     resume: bool = False,
     tabulate: tuple[Condition, ...] = (),
+    radio: str | None = None,
 ) -> dict[str, Any]:
     """Run every condition for seeds 1..runs; write results.json, results.md and the figures.
 
@@ -410,13 +449,14 @@ def run_experiment(
     condition and time limit are reused, and the conditions of ``tabulate`` enter the tables
     with whatever finished runs of theirs ``out`` holds (a suite built up in several calls).
     A run that fails is reported through ``progress`` and the others go on; the tables are
-    written from the runs that finished and then the failures are raised.
+    written from the runs that finished and then the failures are raised. ``radio`` (a
+    `--radio` preset) puts every condition in that channel.
     """
     run_dir = {c.name: out / "runs" / _slug(c.name) for c in (*conditions, *tabulate)}
     results: dict[str, list[dict[str, Any]]] = {c.name: [] for c in conditions}
     if resume:  # every finished run of the suite's conditions in `out`, whatever its seed
         for c in {c.name: c for c in (*tabulate, *conditions)}.values():
-            found = [_finished(d, _run_key(c, max_time)) for d in run_dir[c.name].glob("s*")]
+            found = [_finished(d, _run_key(c, max_time, radio)) for d in run_dir[c.name].glob("s*")]
             rows = [_row(r, bool(c.groups)) | {"seed": r["seed"]} for r in found if r]
             if rows or c.name in results:
                 results[c.name] = rows
@@ -427,7 +467,7 @@ def run_experiment(
                 if progress:
                     progress(f"{c.name} seed {seed}: reused the finished run in {out}")
             else:
-                tasks.append((c, seed, max_time, transport, run_dir[c.name] / f"s{seed}"))
+                tasks.append((c, seed, max_time, transport, run_dir[c.name] / f"s{seed}", radio))
     by_name = {c.name: c for c in (*conditions, *tabulate)}
     order = dict.fromkeys(c.name for c in (*tabulate, *conditions))  # the suite's order
     conditions = tuple(by_name[n] for n in order if n in results)
@@ -444,7 +484,7 @@ def run_experiment(
                     progress(f"FAILED {failed[-1]}")
                 continue
             (futures[fut][4] / "condition.json").write_text(
-                json.dumps(_run_key(cond, max_time)) + "\n"
+                json.dumps(_run_key(cond, max_time, radio)) + "\n"
             )
             row = _row(result, bool(cond.groups)) | {"seed": seed}
             results[name].append(row)
@@ -462,6 +502,7 @@ def run_experiment(
         "runs_per_condition": runs,
         "transport": transport,
         "max_time_s": max_time,
+        **({"radio": radio} if radio is not None else {}),
         "conditions": {
             c.name: {
                 "scenario": c.scenario,
@@ -505,7 +546,8 @@ def results_markdown(doc: dict[str, Any]) -> str:
     runs = f"{counts[0]}-{counts[-1]}" if len(counts) > 1 else counts[0]
     lines = [
         f"Runs per condition: {runs}; transport {doc['transport']}"
-        + (f"; max time {doc['max_time_s']} s" if doc["max_time_s"] else ""),
+        + (f"; max time {doc['max_time_s']} s" if doc["max_time_s"] else "")
+        + (f"; radio {doc['radio']}" if doc.get("radio") else ""),
         "",
     ]
     groups = _groups(doc)
@@ -553,6 +595,7 @@ def _group_table(conditions: dict[str, Any]) -> list[str]:
     """One ablation: a row per condition, the paper's figure beside ours where it has one."""
     summaries = [c["summary"] for c in conditions.values()]
     bearings = any("bearing_error_median_deg" in s for s in summaries)
+    signal = any("signal_coverage_fraction" in s for s in summaries)
     vs_paper = any("coverage_m2" in c["paper"] for c in conditions.values())
     head = [
         "condition",
@@ -561,6 +604,7 @@ def _group_table(conditions: dict[str, Any]) -> list[str]:
         "coverage",
         *(["vs paper"] if vs_paper else []),
         "connected coverage",
+        *(["signal coverage", "connected signal coverage"] if signal else []),
         "connected fraction",
         "all connected",
         "biconnected",
@@ -590,8 +634,13 @@ def _group_table(conditions: dict[str, Any]) -> list[str]:
         if vs_paper:
             pm = paper.get("coverage_m2")
             row.append(f"{s['coverage_m2']['mean'] / pm[0]:.2f}" if pm else "-")
+        row.append(connected)
+        if signal:
+            row += [
+                f"{ms('signal_coverage_fraction', 1, 100.0)} %",
+                f"{ms('connected_signal_coverage_fraction', 1, 100.0)} %",
+            ]
         row += [
-            connected,
             ms("connected_to_base_fraction", 3),
             f"{round(s['fraction_all_connected'] * n)}/{n}",
             f"{round(s['fraction_biconnected'] * n)}/{n}",

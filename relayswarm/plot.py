@@ -1,13 +1,22 @@
-"""final.png: map, coverage discs, links, robots coloured by behaviour set (paper Fig. 4/6)."""
+"""final.png: map, coverage discs, links, robots coloured by behaviour set (paper Fig. 4/6).
+
+With a signal map (issue 12) the background is a heat map of the best connected router's mean
+RSSI at each grid cell (the world's own channel, walls and static field included) with the
+sensitivity contour: the part of the floor a client would actually hear the network in.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from worldserver.maps import MapModel
+
+if TYPE_CHECKING:
+    from worldserver.metrics import SignalMap
 
 SET_COLOURS = {"BS0": "tab:red", "BS1": "tab:blue", "BS2": "tab:orange", "dead": "black"}
 
@@ -21,6 +30,7 @@ def plot_final(
     range_m: float,
     behaviour_sets: Mapping[int, str],
     title: str,
+    signal: SignalMap | None = None,
 ) -> None:
     import matplotlib
 
@@ -38,7 +48,9 @@ def plot_final(
         coords = np.asarray(world_map.boundary.exterior.coords)
         outline = MplPolygon(coords, fill=False, lw=1.5, ec="black")
         ax.add_patch(outline)
-    for i in np.flatnonzero(alive):  # coverage is clipped to the building, so is the picture
+    if signal is not None:
+        draw_signal(ax, signal)
+    for i in np.flatnonzero(alive if signal is None else []):  # clipped to the building
         disc = Circle(positions[i], range_m, color="tab:green", alpha=0.06, lw=0)
         ax.add_patch(disc)
         if outline is not None:
@@ -79,6 +91,36 @@ def plot_final(
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def draw_signal(ax, signal: SignalMap, label: str = "best connected router") -> None:
+    """Heat map of ``signal.best_connected_dbm`` and its sensitivity contour, on ``ax``."""
+    best = np.where(np.isfinite(signal.best_connected_dbm), signal.best_connected_dbm, np.nan)
+    lo, hi = signal.sensitivity_dbm - 15.0, signal.sensitivity_dbm + 40.0
+    img = np.clip(best, lo, hi)
+    dx = signal.x[1] - signal.x[0] if len(signal.x) > 1 else 1.0
+    dy = signal.y[1] - signal.y[0] if len(signal.y) > 1 else 1.0
+    extent = (
+        signal.x[0] - dx / 2,
+        signal.x[-1] + dx / 2,
+        signal.y[0] - dy / 2,
+        signal.y[-1] + dy / 2,
+    )
+    mesh = ax.imshow(
+        img, origin="lower", extent=extent, cmap="viridis", vmin=lo, vmax=hi, alpha=0.8, zorder=0
+    )
+    ax.figure.colorbar(mesh, ax=ax, fraction=0.025, pad=0.01, label=f"{label}, mean dBm")
+    filled = np.where(np.isfinite(signal.best_connected_dbm), signal.best_connected_dbm, lo - 50)
+    if filled.shape[0] > 1 and filled.shape[1] > 1:
+        ax.contour(
+            signal.x,
+            signal.y,
+            np.where(signal.inside, filled, lo - 50),
+            levels=[signal.sensitivity_dbm],
+            colors="white",
+            linewidths=1.0,
+            linestyles="solid",
+        )
 
 
 def _extent(

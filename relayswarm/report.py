@@ -25,6 +25,12 @@ def finish(episode: Episode, out_dir: Path, extra: dict[str, Any]) -> dict[str, 
         f"{result['scenario']} / {result['map']}: {result['robots']} robots, c={result['c']}, "
         f"BS2 {'on' if result['bs2'] else 'off'}, t={result['sim_time_s']:.0f} s, "
         f"coverage {result['coverage_m2']:.0f} m²"
+        + (
+            f", signal coverage {100 * result['connected_signal_coverage_fraction']:.0f} % "
+            f"(radio {result['radio']['preset']})"
+            if result.get("connected_signal_coverage_fraction") is not None
+            else ""
+        )
     )
     plot_final(
         out_dir / "final.png",
@@ -32,9 +38,10 @@ def finish(episode: Episode, out_dir: Path, extra: dict[str, Any]) -> dict[str, 
         w.positions,
         w.alive,
         w.link_matrix(),
-        episode.scenario.radio.range_m,
+        episode.scenario.radio.mean_range_m,
         sets,
         title,
+        episode.signal,
     )
     return result
 
@@ -43,6 +50,10 @@ def write_result(out_dir: Path, result: dict[str, Any]) -> None:
     tmp = out_dir / "result.json.tmp"
     tmp.write_text(json.dumps(result, indent=2) + "\n")
     tmp.replace(out_dir / "result.json")
+
+
+def _share(fraction: float | None) -> str:
+    return "-" if fraction is None else f"{100 * fraction:.1f} %"
 
 
 def summary_table(result: dict[str, Any], out_dir: Path) -> Table:
@@ -69,6 +80,12 @@ def summary_table(result: dict[str, Any], out_dir: Path) -> Table:
         ),
         ("initial coverage", f"{result['initial_coverage_m2']:,.0f} m²"),
         ("connected coverage", f"{result['connected_coverage_m2']:,.0f} m²"),
+        (
+            "signal coverage (all / connected)",
+            _share(result.get("signal_coverage_fraction"))
+            + " / "
+            + _share(result.get("connected_signal_coverage_fraction")),
+        ),
         ("connected to base", f"{100 * result['connected_to_base_fraction']:.0f} %"),
         ("degree min / mean", f"{result['min_degree']} / {result['mean_degree']:.2f}"),
         ("biconnected", str(result["biconnected"])),

@@ -28,6 +28,7 @@ class RunOptions:
     closest_rule: str | None = None
     exploration: str | None = None
     fail: tuple[str, ...] = ()
+    radio: str | None = None
 
     def as_args(self) -> list[str]:
         """The same options as command-line arguments, to hand to a child process."""
@@ -42,6 +43,7 @@ class RunOptions:
             ("--mode", self.mode),
             ("--closest-rule", self.closest_rule),
             ("--exploration", self.exploration),
+            ("--radio", self.radio),
         ):
             if value is not None:
                 args += [flag, str(value)]
@@ -69,6 +71,8 @@ def resolve(opts: RunOptions) -> tuple[Scenario, MapModel, list[FailSpec]]:
                 "controller.exploration": opts.exploration,
             }
         )
+        if opts.radio is not None:
+            sc = scen.with_radio(sc, opts.radio)
         world_map = load_map(sc.map)
         failures = [parse_fail(f, sc.robots) for f in opts.fail]
     except (ScenarioError, MapError, ValueError) as err:

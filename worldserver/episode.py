@@ -66,6 +66,7 @@ class Episode:
     rejected_messages: int = 0
     settled: bool = False
     resumed: list[dict[str, Any]] = field(default_factory=list)  # each restart from a checkpoint
+    signal: metrics.SignalMap | None = None  # the end's signal coverage, set by result()
 
     def __post_init__(self) -> None:
         self._pending_failures = sorted(self.failures, key=lambda f: f.t)
@@ -139,7 +140,7 @@ class Episode:
         w = self.world
         alive = np.flatnonzero(w.alive)
         coverage = metrics.coverage_m2(
-            w.positions[alive], self.scenario.radio.range_m, self.map.boundary
+            w.positions[alive], self.scenario.radio.mean_range_m, self.map.boundary
         )
         s = Sample(w.t, coverage, metrics.connected_fraction(w.link_matrix(), w.alive))
         self.samples.append(s)
@@ -219,7 +220,8 @@ class Episode:
         w = self.world
         sc = self.scenario
         final = self.sample() if self.samples[-1].t < w.t else self.samples[-1]
-        summary = metrics.summary(w, self.map.boundary, sc.radio.range_m)
+        summary = metrics.summary(w, self.map.boundary, sc.radio.mean_range_m)
+        self.signal = metrics.signal_map(w, self.map.boundary)  # kept for final.png
         times = np.array([s.t for s in self.samples])
         cover = np.array([s.coverage_m2 for s in self.samples])
         robots_final = [
@@ -260,6 +262,14 @@ class Episode:
             "deploy_time_s": round(metrics.deploy_time_s(times, cover, 0.95), 3),
             "distance_travelled_m": round(float(w.distance_travelled.sum()), 3),
             "robots_final": robots_final,
+            "radio": sc.radio.model_dump()
+            | {
+                "sensitivity_dbm": sc.radio.sensitivity_dbm,
+                "mean_range_m": round(sc.radio.mean_range_m, 6),
+            },
+            "signal_coverage_m2": round(self.signal.covered_m2(), 3),
+            "signal_coverage_fraction": self.signal.fraction(),
+            "connected_signal_coverage_fraction": self.signal.fraction(connected=True),
             "rejected_messages": self.rejected_messages,
             "late_commands": self.late_commands,
             "failures": self.died,

@@ -5,12 +5,19 @@ a 4*quad_segs-gon whose radius is enlarged so that its *area* equals the true di
 paper's reference figure (31,416 m^2 for one 100 m disc) then comes out exact instead of
 0.04 % short, and unions of overlapping discs are off only by second-order boundary terms.
 Graph questions go to networkx.
+
+The disc radius is the channel's own range without walls (``RadioConfig.mean_range_m``:
+where ``p0 - 10 n log10(d)`` meets sensitivity), which is ``range_m`` for the paper's
+free-space channel and much less than the free-space equivalent for an indoor exponent.
+Signal coverage (:func:`signal_map`) is the figure that matters in a real building: the
+floor's share where a client would hear a router through the world's own channel.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import networkx as nx
@@ -126,7 +133,7 @@ def deploy_time_s(
 
 def summary(world: World, boundary: Polygon | None, range_m: float | None = None) -> dict[str, Any]:
     """The result.json metrics of the world's current state (range defaults to the scenario's)."""
-    rng = world.scenario.radio.range_m if range_m is None else range_m
+    rng = world.scenario.radio.mean_range_m if range_m is None else range_m
     alive_idx = np.flatnonzero(world.alive)
     robots_alive = [int(i) for i in alive_idx if i != 0]
     graph = link_graph(world.link_matrix(), world.alive)
@@ -143,3 +150,85 @@ def summary(world: World, boundary: Polygon | None, range_m: float | None = None
         "connected_to_base_fraction": connected_to_base_fraction(graph, robots_alive),
         "biconnected": biconnected(graph),
     }
+
+
+# ------------------------------------------------------------------ signal coverage (issue 12)
+
+
+@dataclass(frozen=True)
+class SignalMap:
+    """The best mean RSSI a client would read at each cell centre of a grid over the floor.
+
+    ``best_dbm`` / ``best_connected_dbm``: (ny, nx), over every alive node / over the nodes
+    connected to the base (the ground station included); NaN outside the boundary; -inf
+    where nothing reaches. ``x``, ``y``: the cell centres' coordinates.
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    inside: np.ndarray
+    best_dbm: np.ndarray
+    best_connected_dbm: np.ndarray
+    sensitivity_dbm: float
+    cell_m2: float
+    floor_m2: float | None
+
+    def covered_m2(self, connected: bool = False) -> float:
+        best = self.best_connected_dbm if connected else self.best_dbm
+        return float(np.count_nonzero(self.inside & (best >= self.sensitivity_dbm))) * self.cell_m2
+
+    def fraction(self, connected: bool = False) -> float | None:
+        cells = int(np.count_nonzero(self.inside))
+        if self.floor_m2 is None or not cells:
+            return None
+        return self.covered_m2(connected) / (cells * self.cell_m2)
+
+
+def grid_points(
+    boundary: Polygon | None, around: np.ndarray, reach_m: float, step_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cell centres (x, y) of a ``step_m`` grid over the boundary (else around the points,
+    as far as ``reach_m``), and which of them lie inside the boundary."""
+    if boundary is not None:
+        xmin, ymin, xmax, ymax = boundary.bounds
+    else:
+        pts = np.asarray(around, dtype=float).reshape(-1, 2)
+        (xmin, ymin), (xmax, ymax) = pts.min(axis=0) - reach_m, pts.max(axis=0) + reach_m
+    x = np.arange(xmin + step_m / 2, xmax, step_m)
+    y = np.arange(ymin + step_m / 2, ymax, step_m)
+    gx, gy = np.meshgrid(x, y)
+    inside = (
+        np.ones(gx.shape, dtype=bool) if boundary is None else shapely.contains_xy(boundary, gx, gy)
+    )
+    return x, y, inside
+
+
+def signal_map(world: World, boundary: Polygon | None, step_m: float | None = None) -> SignalMap:
+    """The world's own channel (walls, exponent, static field; no temporal part) from each
+    alive node to a client at every cell centre, reduced to the best node per cell."""
+    ch = world.channel
+    step = world.scenario.radio.coverage_grid_m if step_m is None else step_m
+    alive = np.flatnonzero(world.alive)
+    graph = link_graph(world.link_matrix(), world.alive)
+    reach = connected_to_base(graph)
+    x, y, inside = grid_points(boundary, world.positions[alive], ch.max_mean_distance_m, step)
+    gx, gy = np.meshgrid(x, y)
+    cells = np.flatnonzero(inside.ravel())
+    pts = np.column_stack([gx.ravel()[cells], gy.ravel()[cells]])
+    rssi = ch.mean_from(world.positions[alive], pts)  # (alive nodes, cells)
+    best = np.full(inside.size, np.nan)
+    best_conn = np.full(inside.size, np.nan)
+    if len(alive):
+        best[cells] = rssi.max(axis=0)
+        conn = np.isin(alive, sorted(reach))
+        best_conn[cells] = rssi[conn].max(axis=0) if conn.any() else -np.inf
+    return SignalMap(
+        x,
+        y,
+        inside,
+        best.reshape(inside.shape),
+        best_conn.reshape(inside.shape),
+        ch.sensitivity_dbm,
+        step * step,
+        None if boundary is None else float(boundary.area),
+    )

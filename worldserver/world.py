@@ -32,6 +32,7 @@ stream. The same call sequence gives bit-identical results.
 from __future__ import annotations
 
 import math
+import zlib
 from collections.abc import Mapping
 from typing import Any
 
@@ -94,7 +95,9 @@ class World:
 
         self.edges = map_edges(map)
         self._edge_index = EdgeIndex(self.edges)
-        self.channel = Channel(scenario.radio, list(map.solids))
+        # the static shadowing field is the building's: fixed by the seed and the map's name
+        field_seed = [scenario.seed, 3, zlib.crc32(map.name.encode())]
+        self.channel = Channel(scenario.radio, list(map.solids), field_seed)
 
         n = self.n_robots + 1
         self._spawn_rng = np.random.default_rng(scenario.seed)

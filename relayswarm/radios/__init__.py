@@ -1,0 +1,1 @@
+"""Radio presets: one TOML file per `--radio NAME` (each names its source)."""
