@@ -8,10 +8,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import pytest
-
 from common import scenario
-from common.scenario import ControllerConfig
 from relayswarm.experiment import SUITES, _finished, _run_key, _slug, _zenoh_args, run_one
 from tests.conftest import relayswarm
 
@@ -120,8 +117,6 @@ def test_buildings_suite_runs_every_shipped_map(tmp_path: Path) -> None:
 def test_beyond_suite_defines_paper_and_tether_pairs(tmp_path: Path) -> None:
     names = [c.name for c in SUITES["beyond"]]
     assert names == [f"{m} {v}" for m in MAPS for v in ("paper", "tether")]
-    if "exploration" not in ControllerConfig.model_fields:
-        pytest.skip("controller.exploration does not exist yet")
     doc = _short_suite(tmp_path, "beyond", "lshape")
     assert list(doc["conditions"]) == ["lshape paper", "lshape tether"]
 
@@ -174,3 +169,14 @@ def test_resume_reuses_finished_runs_and_tabulates_the_rest(tmp_path: Path) -> N
     cond = next(c for c in SUITES["ablations"] if c.name == "open c=3 closest-then-filter")
     assert _finished(out / "runs" / _slug(cond.name) / "s1", _run_key(cond, 3.0)) is not None
     assert _finished(out / "runs" / _slug(cond.name) / "s1", _run_key(cond, 5.0)) is None
+
+
+def test_a_child_runs_scenario_file_loads_back_to_the_same_scenario(tmp_path: Path) -> None:
+    from common import scenario as scen
+    from relayswarm.experiment import scenario_toml
+
+    for name in ("office", "open", "lshape"):
+        sc = scen.load(name).with_overrides(**{"controller.c": 3, "seed": 9})
+        path = tmp_path / f"{name}.toml"
+        path.write_text(scenario_toml(sc.model_dump()))
+        assert scen.load(str(path)) == sc
