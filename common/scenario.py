@@ -9,6 +9,7 @@ into dBm with :class:`common.radio.NominalRadio`, as the paper states them.
 from __future__ import annotations
 
 import tomllib
+from functools import cache
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
@@ -81,6 +82,14 @@ class RadioConfig(_Frozen):
     coverage_grid_m: float = Field(
         1.0, ge=0.1, le=50, description="grid step of the signal-coverage metric"
     )
+
+    @field_validator("preset")
+    @classmethod
+    def _known_preset(cls, value: str) -> str:
+        known = radio_presets()
+        if value not in known:
+            raise ValueError(f"unknown radio preset {value!r}: use one of {', '.join(known)}")
+        return value
 
     @field_validator("wall_attenuation_db", mode="before")
     @classmethod
@@ -327,6 +336,7 @@ def _format(err: ValidationError, source: str) -> str:
 PRESET_CONTROLLER_KEYS = ("p0_dbm", "aggregation_dbm", "dispersion_dbm", "random_walk_dbm")
 
 
+@cache
 def radio_presets() -> tuple[str, ...]:
     """The names `--radio` accepts: one TOML file each in relayswarm/radios/."""
     folder = resources.files(RADIO_PRESETS_PACKAGE)
@@ -345,17 +355,24 @@ def radio_preset(name: str) -> dict[str, dict[str, Any]]:
     return {"radio": dict(data.get("radio", {})), "controller": dict(data.get("controller", {}))}
 
 
-def _with_preset(data: dict[str, Any]) -> dict[str, Any]:
-    """A scenario's data with its ``radio.preset`` filled in under the keys it gives itself."""
+def _with_preset(data: dict[str, Any], own: dict[str, Any]) -> dict[str, Any]:
+    """A loaded scenario with the preset its ``radio.preset`` names filled in.
+
+    The preset's values replace what the scenario inherited (its base chain, the defaults);
+    the keys the file itself writes in ``[radio]`` and ``[controller]`` (``own``, the file's
+    own tables before inheritance) still win, so a file can start from a preset and change
+    one figure. Without a named preset the data is returned as it is.
+    """
     radio = data.get("radio")
     if not isinstance(radio, dict) or not isinstance(radio.get("preset"), str):
         return data  # no preset named (or not a name: validation says what is wrong)
     preset = radio_preset(radio["preset"])
     out = dict(data)
-    out["radio"] = preset["radio"] | radio | {"preset": radio["preset"]}
-    controller = data.get("controller", {})
-    if preset["controller"] and isinstance(controller, dict):
-        out["controller"] = preset["controller"] | controller
+    for table in ("radio", "controller"):
+        mine = own.get(table) if isinstance(own.get(table), dict) else {}
+        have = data.get(table, {})
+        if isinstance(have, dict):
+            out[table] = have | preset[table] | mine
     return out
 
 
@@ -370,7 +387,7 @@ def with_radio(sc: Scenario, name: str) -> Scenario:
     if name == sc.radio.preset:
         return sc
     data = sc.model_dump()
-    data["radio"] = {"preset": name}
+    data["radio"] = {"preset": name} | preset["radio"]
     defaults = ControllerConfig().model_dump()
     data["controller"] |= {k: defaults[k] for k in PRESET_CONTROLLER_KEYS}
     data["controller"] |= preset["controller"]
@@ -379,7 +396,7 @@ def with_radio(sc: Scenario, name: str) -> Scenario:
 
 def from_dict(data: dict[str, Any], source: str = "scenario") -> Scenario:
     try:
-        return Scenario.model_validate(_with_preset(data))
+        return Scenario.model_validate(data)
     except ValidationError as err:
         raise ScenarioError(_format(err, source)) from None
 
@@ -390,6 +407,11 @@ MAX_INHERITANCE_DEPTH = 16
 def load(name_or_path: str) -> Scenario:
     """A built-in scenario by name, or a TOML file by path; ``base`` inherits (_load_data)."""
     data, source = _load_data(name_or_path, ())
+    text, _, _ = _read(name_or_path, None)
+    try:
+        data = _with_preset(data, tomllib.loads(text))
+    except ScenarioError as err:
+        raise ScenarioError(f"{source}: radio.preset: {err}") from None
     return from_dict(data, source)
 
 

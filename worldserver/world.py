@@ -96,8 +96,8 @@ class World:
         self.edges = map_edges(map)
         self._edge_index = EdgeIndex(self.edges)
         # the static shadowing field is the building's: fixed by the seed and the map's name
-        field_seed = [scenario.seed, 3, zlib.crc32(map.name.encode())]
-        self.channel = Channel(scenario.radio, list(map.solids), field_seed)
+        self.channel_field_seed = [scenario.seed, 3, zlib.crc32(map.name.encode())]
+        self.channel = Channel(scenario.radio, list(map.solids), self.channel_field_seed)
 
         n = self.n_robots + 1
         self._spawn_rng = np.random.default_rng(scenario.seed)
