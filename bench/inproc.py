@@ -4,10 +4,11 @@
 
 The loop is :func:`relayswarm.inproc.run_inproc`'s, with a CPU timer (``time.thread_time``)
 around each part of a tick: the world (observations, step, the episode's metrics), the robots'
-steps (``Controller.step``, all of them), and the codec (encoding and decoding every
-observation and command, as the in-process transport does). Prints ticks per second (wall) and
-CPU ms per tick of each part, and writes them with ``--json F``. The first ``--warmup`` ticks
-are run but not timed. Run it on an idle machine; say so when it was not.
+steps (``Controller.step``, all of them), and the codec (with ``--codec``: encoding and
+decoding every observation and command, as the in-process transport did before issue 16).
+Prints ticks per second (wall) and CPU ms per tick of each part, and writes them with
+``--json F``. The first ``--warmup`` ticks are run but not timed. Run it on an idle machine,
+or say that it was not.
 """
 
 from __future__ import annotations
@@ -27,7 +28,14 @@ from relayswarm.inproc import build_episode
 from worldserver.maps import load_map
 
 
-def run(scenario: str, robots: int | None, bearing: str | None, ticks: int, warmup: int) -> dict:
+def run(
+    scenario: str,
+    robots: int | None,
+    bearing: str | None,
+    ticks: int,
+    warmup: int,
+    codec: bool = False,
+) -> dict:
     """Time ``ticks`` ticks after ``warmup`` untimed ones; CPU ms per tick by part."""
     overrides: dict[str, object] = {"max_time_s": 1e9}
     if robots is not None:
@@ -54,11 +62,11 @@ def run(scenario: str, robots: int | None, bearing: str | None, ticks: int, warm
         for rid, obs in observations.items():
             ctl = controllers[rid]
             a = cpu()
-            seen = decode(encode(obs), Observation)
+            seen = decode(encode(obs), Observation) if codec else obs
             b = cpu()
             cmd = ctl.step(seen)
             c = cpu()
-            commands[rid] = decode(encode(cmd), Command)
+            commands[rid] = decode(encode(cmd), Command) if codec else cmd
             d = cpu()
             episode.behaviour_sets[rid] = ctl.behaviour_set
             parts["codec"] += (b - a) + (d - c)
@@ -76,6 +84,7 @@ def run(scenario: str, robots: int | None, bearing: str | None, ticks: int, warm
         "robots": len(controllers),
         "bearing": sc.controller.bearing,
         "ticks": ticks,
+        "codec": codec,
         "ticks_per_s": round(ticks / wall, 1),
         "cpu_ms_per_tick": round(1e3 * total / ticks, 3),
         **{f"{k}_ms_per_tick": round(v, 3) for k, v in per_tick.items()},
@@ -92,8 +101,9 @@ def main() -> None:
     ap.add_argument("--bearing", choices=("pf", "oracle"))
     ap.add_argument("--ticks", type=int, default=3000)
     ap.add_argument("--warmup", type=int, default=200)
+    ap.add_argument("--codec", action="store_true", help="the msgpack round trip, as before")
     args = ap.parse_args()
-    fig = run(args.scenario, args.robots, args.bearing, args.ticks, args.warmup)
+    fig = run(args.scenario, args.robots, args.bearing, args.ticks, args.warmup, args.codec)
     print(
         f"in-process {fig['scenario']}, {fig['robots']} robots, {fig['bearing']}, "
         f"{fig['ticks']} ticks (load {fig['load_average_1min']})"

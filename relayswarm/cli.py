@@ -694,19 +694,28 @@ def _experiment_command(suite: str, default_runs: int) -> None:
                         markup=False,
                     )
 
-            run_experiment(
-                runs,
-                jobs,
-                transport.value,
-                out_dir,
-                max_time,
-                conditions,
-                progress=tick,
-                resume=resume,
-                tabulate=SUITES[suite],
-            )
+            def wall() -> str:  # what the suite cost, printed at its end even when runs failed
+                took, n = time.monotonic() - start, runs * len(conditions)
+                return f"{label}: {n} runs, {jobs} jobs, wall time {took:,.1f} s"
+
+            try:
+                run_experiment(
+                    runs,
+                    jobs,
+                    transport.value,
+                    out_dir,
+                    max_time,
+                    conditions,
+                    progress=tick,
+                    resume=resume,
+                    tabulate=SUITES[suite],
+                )
+            except BaseException:
+                typer.echo(wall(), err=True)
+                raise
         typer.echo((out_dir / "results.md").read_text())
         typer.echo(f"wrote {out_dir}/results.json, results.md and figures")
+        typer.echo(wall())
 
     command.__doc__ = SUITE_HELP[suite]
     experiment_app.command(suite)(command)

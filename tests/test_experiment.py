@@ -4,6 +4,7 @@ condition, two seeds; the others: a few conditions, one seed), and the runner's 
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -35,6 +36,7 @@ def test_short_experiment_writes_tables_and_figures(tmp_path: Path) -> None:
         timeout=600,
     )
     assert r.returncode == 0, r.stderr[-3000:]
+    assert re.search(r"^experiment: 14 runs, 2 jobs, wall time [\d,]+\.\d s$", r.stdout, re.M)
     doc = json.loads((out / "results.json").read_text())
     names = list(doc["conditions"])
     assert names == [
