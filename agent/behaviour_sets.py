@@ -32,7 +32,7 @@ wall-following ones.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -60,9 +60,11 @@ BS1 = "BS1"
 BS2 = "BS2"
 
 
-@dataclass(frozen=True, slots=True)
-class Inputs:
-    """Everything the behaviours see on one tick (derived only from Observations)."""
+class Inputs(NamedTuple):
+    """Everything the behaviours see on one tick (derived only from Observations).
+
+    Named tuples, this and :class:`Decision`: built every tick, and a tuple is built in C.
+    """
 
     t: float
     heading: float  # integrated odometry heading, rad: lets random-walk hold a direction
@@ -74,8 +76,7 @@ class Inputs:
     home: Vector | None = None  # the tether's way back (agent/tether.py), when homing
 
 
-@dataclass(frozen=True, slots=True)
-class Decision:
+class Decision(NamedTuple):
     """The winning behaviour, its output, and what acquiescence should make of it."""
 
     behaviour: str

@@ -22,10 +22,10 @@ import numpy as np
 from agent.acquiescence import Acquiescence, Attempt
 from agent.bearing import make_estimator
 from agent.behaviour_sets import BS1, BS2, BehaviourSets, Inputs, choose_set
-from agent.behaviours import STOP, Neighbour
+from agent.behaviours import STOP
 from agent.behaviours.random_walk import wrap
 from agent.motion import to_velocity
-from agent.neighbours import NeighbourTable, attended
+from agent.neighbours import NeighbourTable, attended, ranked
 from agent.tether import Tether
 from common.messages import Command, Observation, Telemetry
 from common.scenario import ControllerConfig
@@ -78,9 +78,7 @@ class Controller:
         # the K strongest only, with bearing_max_neighbours = K (None: all, the same object)
         tracked = attended(smoothed, self.config.bearing_max_neighbours)
         self._estimates = self._bearings.update(obs, tracked.keys())
-        neighbours = [
-            Neighbour(nid, s, self._estimates.get(nid, 0.0)) for nid, s in tracked.items()
-        ]
+        neighbours = ranked(tracked, self._estimates)  # strongest first: selections slice it
 
         acq = self._acquiescence
         strong = sum(1 for s in smoothed.values() if s >= self._s_a)

@@ -79,8 +79,26 @@ def attended(smoothed: Mapping[int, float], k: int | None) -> Mapping[int, float
     return {n: s for n, s in smoothed.items() if n in keep}
 
 
+class Ranked(list[Neighbour]):
+    """Neighbours already in :func:`strongest` order: strongest first, ties by the lower id.
+
+    The controller ranks its neighbours once a tick (:func:`ranked`); the force behaviours'
+    selections of such a list are slices instead of a sort each (ids are unique, so the order
+    is total and any correct sort gives this one).
+    """
+
+
+def ranked(smoothed: Mapping[int, float], bearings: Mapping[int, float]) -> Ranked:
+    """``smoothed``'s neighbours with their bearings (0 when none yet), strongest first."""
+    # plain tuples sort in C, as in attended()
+    order = sorted([(-s, n) for n, s in smoothed.items()])
+    return Ranked([Neighbour(n, smoothed[n], bearings.get(n, 0.0)) for _, n in order])
+
+
 def strongest(neighbours: Iterable[Neighbour], c: int) -> list[Neighbour]:
     """The c neighbours with the strongest RSSI, strongest first (ties: lower id first)."""
+    if isinstance(neighbours, Ranked):
+        return neighbours[:c]
     return sorted(neighbours, key=lambda n: (-n.rssi, n.id))[:c]
 
 
@@ -94,5 +112,6 @@ def select(
     if rule == "closest-then-filter":
         return [n for n in strongest(neighbours, c) if condition(n.rssi)]
     if rule == "filter-then-closest":
-        return strongest([n for n in neighbours if condition(n.rssi)], c)
+        kept = [n for n in neighbours if condition(n.rssi)]
+        return strongest(Ranked(kept) if isinstance(neighbours, Ranked) else kept, c)
     raise ValueError(f"unknown closest_rule {rule!r}")

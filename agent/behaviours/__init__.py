@@ -10,7 +10,6 @@ behaviour sets in :mod:`agent.behaviour_sets` arbitrate by plain priority.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import NamedTuple
 
 COLLISION_AVOIDANCE = "collision-avoidance"
@@ -22,13 +21,13 @@ HOMING = "homing"  # beyond the paper: agent/behaviours/homing.py
 STOP = "stop"  # BS1 with no behaviour active: the robot rests by choice
 
 
-@dataclass(frozen=True, slots=True)
-class Vector:
+class Vector(NamedTuple):
     """A desired motion in the robot frame (x ahead, y left).
 
     ``saturation`` is the magnitude at which the robot drives at full speed: the virtual
     forces of eq. (1) and (2) are in dB and use ``force_saturation_db``; the unit vectors of
-    collision-avoidance and random-walk use 1.
+    collision-avoidance and random-walk use 1. Like :class:`Velocity`, a named tuple rather
+    than a frozen dataclass (built every tick; see :class:`Neighbour`).
     """
 
     x: float
@@ -44,8 +43,7 @@ class Vector:
         return math.atan2(self.y, self.x)
 
 
-@dataclass(frozen=True, slots=True)
-class Velocity:
+class Velocity(NamedTuple):
     """Wheel speeds directly: linear m/s (forward positive), angular rad/s (CCW positive)."""
 
     linear: float

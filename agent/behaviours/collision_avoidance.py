@@ -13,6 +13,7 @@ of the rear half, straight behind on ties. It has the highest priority in every 
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 
@@ -23,16 +24,23 @@ from agent.behaviours import Vector
 _DEGENERATE = 1e-9
 
 
+@functools.cache
 def ray_angles(n: int) -> np.ndarray:
-    """Angles of a ring of n rays in the robot frame, wrapped to (-pi, pi]."""
+    """Angles of a ring of n rays in the robot frame, wrapped to (-pi, pi] (read-only, cached)."""
     a = 2.0 * np.pi * np.arange(n) / n
-    return np.where(a > np.pi, a - 2.0 * np.pi, a)
+    a = np.where(a > np.pi, a - 2.0 * np.pi, a)
+    a.setflags(write=False)
+    return a
 
 
 def collision_avoidance(
     proximity: Sequence[float], bumper: bool, avoid_distance_m: float
 ) -> Vector | None:
     """Unit vector away from the obstacles nearer than avoid_distance_m, or None when clear."""
+    # the usual case, in plain Python: no bump, every ray clear (a NaN never counts as near,
+    # and Python's min() returns a number only when it is the least of the non-NaN ones)
+    if not bumper and min(proximity, default=math.inf) >= avoid_distance_m:
+        return None
     ranges = np.asarray(proximity, dtype=float)
     near = ranges < avoid_distance_m
     if not bumper and not near.any():

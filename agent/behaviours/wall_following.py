@@ -36,6 +36,7 @@ Reads: ``Observation.proximity``, ``Observation.proximity_max_m``, the rotation 
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from enum import Enum
@@ -50,6 +51,17 @@ SECTOR_BEHIND_DEG = 20.0  # detection sector on the far side of straight ahead
 SECTOR_WALL_SIDE_DEG = 45.0  # on the wall side; beyond is "beside", where a door jamb is
 SEEK_SECTOR_DEG = 90.0
 _SIDE_EPS = 1e-6
+
+
+@functools.cache
+def _ahead_sector(n: int, side: int) -> np.ndarray:
+    """The rays (of n) ahead of the robot on the wall side: -20..+45 degrees, mirrored."""
+    relative = side * ray_angles(n)
+    sector = (relative >= -math.radians(SECTOR_BEHIND_DEG)) & (
+        relative <= math.radians(SECTOR_WALL_SIDE_DEG)
+    )
+    sector.setflags(write=False)
+    return sector
 
 
 class Phase(Enum):
@@ -103,11 +115,8 @@ class WallFollower:
         return self._command()
 
     def _wall_ahead(self, ranges: np.ndarray, angles: np.ndarray) -> bool:
-        relative = self.side * angles
-        sector = (relative >= -math.radians(SECTOR_BEHIND_DEG)) & (
-            relative <= math.radians(SECTOR_WALL_SIDE_DEG)
-        )
-        return bool(np.any(sector & (ranges < self._detect)))
+        sector = _ahead_sector(ranges.size, self.side)
+        return bool((ranges[sector] < self._detect).any())
 
     def _command(self) -> Velocity:
         cfg = self._cfg
