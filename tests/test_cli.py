@@ -39,6 +39,7 @@ def _spawn() -> dict:
         (["--exploration", "teleport"], "--exploration"),
     ],
 )
+@pytest.mark.e2e
 def test_bad_options_exit_2_with_one_line(args: list[str], needle: str) -> None:
     r = relayswarm("run", "--transport", "inproc", *args, timeout=60)
     assert r.returncode == 2, r.stderr
@@ -48,6 +49,7 @@ def test_bad_options_exit_2_with_one_line(args: list[str], needle: str) -> None:
     assert "Traceback" not in r.stderr
 
 
+@pytest.mark.e2e
 def test_bad_maps_exit_2(tmp_path: Path) -> None:
     cases = {
         "no base": [_spawn()],
@@ -73,16 +75,18 @@ def test_bad_maps_exit_2(tmp_path: Path) -> None:
     assert r.returncode == 2 and "JSON" in r.stderr
 
 
+@pytest.mark.e2e
 def test_more_robots_than_the_spawn_holds_is_a_clear_error_in_both_transports(
     tmp_path: Path,
 ) -> None:
-    args = ("--scenario", "open", "--robots", "50", "--max-time", "1")
+    # the office's spawn is drawn for its floor (the open scenario's grows with N instead)
+    args = ("--scenario", "office", "--robots", "50", "--max-time", "1")
     r = relayswarm("run", "--transport", "inproc", *args, "--out", str(tmp_path / "i"))
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip().splitlines() == [
-        "error: cannot place 50 robots in the spawn area of map 'open' (38.2 m^2) at least 1 m "
-        "apart, 0.3 m clear of walls and away from the base: only 31 fit (fewer robots or a "
-        "larger spawn)"
+        "error: cannot place 50 robots in the spawn area of map 'office' (16.0 m^2) at least "
+        "0.6 m apart, 0.2 m clear of walls and away from the base: at most 36 fit (--robots 36 "
+        "or fewer, or a larger spawn: robot.spawn_area_per_robot_m2 grows it with N)"
     ]
     # over zenoh the same line and status, found before any process starts
     r = relayswarm("run", *args, "--out", str(tmp_path / "z"))
@@ -91,6 +95,7 @@ def test_more_robots_than_the_spawn_holds_is_a_clear_error_in_both_transports(
     assert "Traceback" not in r.stderr and not (tmp_path / "z").exists()
 
 
+@pytest.mark.e2e
 def test_bad_scenario_file_exits_2(tmp_path: Path) -> None:
     f = tmp_path / "s.toml"
     f.write_text("robots = 3\n[controller]\nc = 0\n")
@@ -99,6 +104,7 @@ def test_bad_scenario_file_exits_2(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("scenario", ["corridor", "twocorridor", "lshape"])
+@pytest.mark.e2e
 def test_shipped_building_scenarios_run_by_name_in_either_exploration_mode(
     tmp_path: Path, scenario: str
 ) -> None:
