@@ -104,10 +104,18 @@ def prepare_out(path: Path) -> Path:
 
 
 def _process_start() -> float:
-    """This process's own start (time.time() clock): startup_s when no launcher says better."""
-    import psutil
+    """This process's own start (time.time() clock): startup_s when no launcher says better.
 
-    return psutil.Process().create_time()
+    Linux's /proc (start in clock ticks after boot, plus the boot time); elsewhere, now.
+    """
+    try:
+        with open("/proc/self/stat") as fh:  # pid (comm) state ppid ... field 22: starttime
+            start_ticks = int(fh.read().rsplit(")", 1)[1].split()[19])
+        with open("/proc/stat") as fh:
+            boot = next(int(line.split()[1]) for line in fh if line.startswith("btime "))
+        return boot + start_ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError, StopIteration):
+        return time.time()
 
 
 def serve(

@@ -41,6 +41,7 @@ from worldserver.maps import load_map
 from worldserver.server import WorldServer, _Robot
 
 TRANSPORTS = ["zenoh", "inproc"]
+pytestmark = pytest.mark.e2e  # every test here starts relayswarm (or a bystander) as a process
 
 
 def _one_error_line(r: subprocess.CompletedProcess[str], code: int = 2) -> str:
@@ -112,7 +113,6 @@ def _full_disk() -> None:
     resource.setrlimit(resource.RLIMIT_FSIZE, (16 * 1024, 16 * 1024))
 
 
-@pytest.mark.e2e
 @pytest.mark.parametrize("transport", TRANSPORTS)
 def test_an_internal_failure_exits_1(tmp_path: Path, transport: str) -> None:
     out = tmp_path / "out"
@@ -131,7 +131,6 @@ def test_an_internal_failure_exits_1(tmp_path: Path, transport: str) -> None:
         assert "File too large" in r.stderr
 
 
-@pytest.mark.e2e
 @pytest.mark.parametrize("value", ["1", "not-a-pid", "0"])
 def test_an_inherited_parent_pid_stops_no_command(tmp_path: Path, value: str) -> None:
     """Pid 1 (not our parent), garbage, 0: each used to SIGTERM the command at once."""
@@ -145,7 +144,6 @@ def test_an_inherited_parent_pid_stops_no_command(tmp_path: Path, value: str) ->
     assert read_result(out)["ticks"] > 0
 
 
-@pytest.mark.e2e
 @pytest.mark.parametrize("value", ["yesterday", "nan", "1e300", "0"])
 def test_an_inherited_or_malformed_launch_time_breaks_no_world(
     tmp_path: Path, reaper: list, value: str
@@ -175,7 +173,6 @@ def test_an_inherited_or_malformed_launch_time_breaks_no_world(
     assert 0 <= startup < 120, startup
 
 
-@pytest.mark.e2e
 def test_each_world_run_gets_its_own_output_folder(tmp_path: Path, reaper: list) -> None:
     for n in range(2):
         endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
