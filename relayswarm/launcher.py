@@ -209,7 +209,7 @@ def _follow(
     by the pid we hold (never a pid from the wire).
     """
     reported_dead: set[int] = set()
-    started = False
+    started = ended = False  # ended: the world said the run finished; agents now end with it
     interactive = console.is_terminal
     columns = (
         TextColumn("[bold]{task.description}"),
@@ -240,6 +240,7 @@ def _follow(
                     last_print = time.monotonic()
             if state is not None:
                 started = True
+                ended = ended or state.finished
                 dead = {r.id for r in state.robots if not r.alive} & failed
                 for c in group.children:
                     if c.role == "agent" and c.robot_id in dead and c.proc.poll() is None:
@@ -256,7 +257,8 @@ def _follow(
                     and c.robot_id not in reported_dead
                 ):
                     reported_dead.add(c.robot_id or 0)
-                    console.print(
-                        f"robot {c.robot_id}'s process exited (status {c.proc.returncode})"
-                    )
+                    if not (ended and c.proc.returncode == 0):
+                        console.print(
+                            f"robot {c.robot_id}'s process exited (status {c.proc.returncode})"
+                        )
     sys.stderr.flush()
