@@ -58,11 +58,11 @@ def test_robots_that_do_not_fit_exit_2_before_any_process_starts(
 ) -> None:
     out = tmp_path / "out"
     r = relayswarm(
-        "run", "--transport", transport, "--scenario", "open", "--robots", "50",
+        "run", "--transport", transport, "--scenario", "office", "--robots", "400",
         "--max-time", "1", "--out", str(out),
     )  # fmt: skip
     line = _one_error_line(r)
-    assert line.startswith("error: cannot place 50 robots in the spawn area of map 'open'")
+    assert line.startswith("error: cannot place 400 robots in the spawn area of map 'office'")
     assert not out.exists()  # nothing started, nothing written
 
 

@@ -116,7 +116,8 @@ def test_agent_code_subscribes_to_its_sensor_key_only() -> None:
     """Every subscription of the agent's world-facing code is on keys.sensors(...) of its robot.
 
     Hardware drivers (agent/drivers/ros2.py) subscribe to their own robot's ROS topics; the
-    simulator driver and the agent core may only ever subscribe to this robot's sensor key.
+    simulator driver and the agent core may only ever subscribe to this robot's sensor key (and
+    its control key).
     """
     files = [p for p in Path("agent").rglob("*.py") if p.parent.name != "drivers"]
     files.append(Path("agent/drivers/sim.py"))
@@ -128,6 +129,7 @@ def test_agent_code_subscribes_to_its_sensor_key_only() -> None:
                 and getattr(node.func, "attr", "") == "declare_subscriber"
             ):
                 calls.append((path, ast.unparse(node.args[0]) if node.args else ""))
+    # its own control key (the world's last word to this robot only: failed, or the run's end)
     # and the world's liveliness token (its presence, nothing about any robot): see sim.py
-    own = ("keys.sensors(", "keys.world_alive(")
+    own = ("keys.sensors(", "keys.control(", "keys.world_alive(")
     assert calls and all(arg.startswith(own) for _, arg in calls), calls
