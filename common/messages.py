@@ -10,6 +10,7 @@ makes the zenoh and in-process transports give identical runs.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
@@ -70,14 +71,48 @@ class RobotState:
     alive: bool
 
 
+Ring = tuple[tuple[float, float], ...]
+MAX_LINKS = 8192  # one msgpack bin of 8-byte entries (the decoder's bin limit is 64 KiB)
+MAX_RING = 4096  # vertices per ring: one bin of float64 pairs
+
+
+@dataclass(frozen=True, slots=True)
+class MapSolid:
+    kind: str  # "wall" or "obstacle"
+    rings: tuple[Ring, ...]  # exterior first, then holes
+
+
+@dataclass(frozen=True, slots=True)
+class MapView:
+    """The map as the world uses it, for observers: outlines only (what a viewer draws)."""
+
+    name: str
+    boundary: Ring | None
+    solids: tuple[MapSolid, ...]
+    base: tuple[float, float]
+    spawn: Ring
+
+
 @dataclass(frozen=True, slots=True)
 class WorldState:
+    """What observers learn each simulated second (``world/state``).
+
+    The optional fields came later in schema 1 (older decoders ignore unknown fields, and
+    older worlds simply leave them out): ``links`` are the mean-channel links above
+    sensitivity, ``(i, j, dBm)`` with ``i < j`` node ids; ``reach`` the node ids with a path
+    to the ground station; ``map`` the map, sent in the first state, every few states and
+    the last one, so an observer that joins late draws the building too.
+    """
+
     tick: int
     t: float
     robots: tuple[RobotState, ...]
     coverage_m2: float
     connected_fraction: float
     finished: bool = False
+    links: tuple[tuple[int, int, float], ...] | None = None
+    reach: tuple[int, ...] | None = None
+    map: MapView | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -155,20 +190,25 @@ def encode(msg: Message) -> bytes:
             },
         )
     if isinstance(msg, WorldState):
-        return _pack(
-            "state",
-            {
-                "tick": msg.tick,
-                "t": float(msg.t),
-                "robots": [
-                    [r.id, float(r.x), float(r.y), float(r.theta), bool(r.alive)]
-                    for r in msg.robots
-                ],
-                "coverage": float(msg.coverage_m2),
-                "connected": float(msg.connected_fraction),
-                "finished": bool(msg.finished),
-            },
-        )
+        state: dict[str, Any] = {
+            "tick": msg.tick,
+            "t": float(msg.t),
+            "robots": [
+                [r.id, float(r.x), float(r.y), float(r.theta), bool(r.alive)] for r in msg.robots
+            ],
+            "coverage": float(msg.coverage_m2),
+            "connected": float(msg.connected_fraction),
+            "finished": bool(msg.finished),
+        }
+        if msg.links is not None:
+            if len(msg.links) > MAX_LINKS:
+                raise ValueError(f"{len(msg.links)} links, more than {MAX_LINKS} in one state")
+            state["links"] = b"".join(_LINK.pack(i, j, dbm) for i, j, dbm in msg.links)
+        if msg.reach is not None:
+            state["reach"] = list(msg.reach)
+        if msg.map is not None:
+            state["map"] = _encode_map(msg.map)
+        return _pack("state", state)
     if isinstance(msg, Claim):
         return _pack(
             "claim",
@@ -180,6 +220,26 @@ def encode(msg: Message) -> bytes:
             },
         )
     raise TypeError(f"not a relayswarm message: {type(msg).__name__}")
+
+
+_LINK = struct.Struct("<HHf")  # node i, node j, mean RSSI in dBm
+
+
+def _ring_bytes(ring: Ring) -> bytes:
+    if len(ring) > MAX_RING:  # a display outline: thin it rather than fail the message
+        step = math.ceil(len(ring) / MAX_RING)
+        ring = ring[::step]
+    return struct.pack(f"<{2 * len(ring)}d", *(c for p in ring for c in p))
+
+
+def _encode_map(m: MapView) -> dict[str, Any]:
+    return {
+        "name": m.name[:64],
+        "boundary": None if m.boundary is None else _ring_bytes(m.boundary),
+        "solids": [[s.kind, [_ring_bytes(r) for r in s.rings]] for s in m.solids],
+        "base": [float(m.base[0]), float(m.base[1])],
+        "spawn": _ring_bytes(m.spawn),
+    }
 
 
 # ---------------------------------------------------------------- decoding
@@ -353,6 +413,66 @@ def _decode_state(b: dict[str, Any]) -> WorldState:
         coverage_m2=_float(b, "coverage", 0.0),
         connected_fraction=_float(b, "connected", 0.0, 1.0),
         finished=_bool(b, "finished"),
+        links=_decode_links(b["links"]) if "links" in b else None,
+        reach=_decode_reach(b["reach"]) if "reach" in b else None,
+        map=_decode_map(b["map"]) if "map" in b else None,
+    )
+
+
+def _decode_links(value: Any) -> tuple[tuple[int, int, float], ...]:
+    if type(value) is not bytes or len(value) % _LINK.size:
+        raise WireError(f"field 'links' must be bytes of {_LINK.size}-byte entries")
+    links = tuple(_LINK.iter_unpack(value))
+    for i, j, dbm in links:
+        if not (i < j and math.isfinite(dbm) and -400.0 <= dbm <= 100.0):
+            raise WireError(f"field 'links' has a bad entry ({i}, {j}, {dbm})")
+    return links
+
+
+def _decode_reach(value: Any) -> tuple[int, ...]:
+    if type(value) is not list or not all(type(k) is int and 0 <= k <= MAX_ROBOT_ID for k in value):
+        raise WireError(f"field 'reach' must be an array of node ids in [0, {MAX_ROBOT_ID}]")
+    return tuple(value)
+
+
+def _decode_ring(value: Any, what: str) -> Ring:
+    if type(value) is not bytes or len(value) % 16:
+        raise WireError(f"{what} must be bytes of float64 (x, y) pairs")
+    flat = struct.unpack(f"<{len(value) // 8}d", value)
+    if not all(math.isfinite(c) for c in flat):
+        raise WireError(f"{what} has a non-finite coordinate")
+    return tuple(zip(flat[0::2], flat[1::2], strict=True))
+
+
+def _decode_map(value: Any) -> MapView:
+    if type(value) is not dict:
+        raise WireError("field 'map' must be a map")
+    name = _str(value, "name")
+    solids_raw = value.get("solids")
+    if type(solids_raw) is not list:
+        raise WireError("field 'map.solids' must be an array")
+    solids = []
+    for entry in solids_raw:
+        if (
+            type(entry) is not list
+            or len(entry) != 2
+            or entry[0] not in ("wall", "obstacle")
+            or type(entry[1]) is not list
+            or not entry[1]
+        ):
+            raise WireError("each entry of 'map.solids' must be [wall|obstacle, [rings]]")
+        rings = tuple(_decode_ring(r, "map.solids ring") for r in entry[1])
+        solids.append(MapSolid(entry[0], rings))
+    base = value.get("base")
+    if type(base) is not list or len(base) != 2:
+        raise WireError("field 'map.base' must be [x, y]")
+    boundary = value.get("boundary")
+    return MapView(
+        name=name,
+        boundary=None if boundary is None else _decode_ring(boundary, "map.boundary"),
+        solids=tuple(solids),
+        base=(_as_float(base[0], "map.base"), _as_float(base[1], "map.base")),
+        spawn=_decode_ring(value.get("spawn"), "map.spawn"),
     )
 
 

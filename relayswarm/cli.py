@@ -105,6 +105,27 @@ CertsOpt = Annotated[
         "to the secure router with this party's certificate",
     ),
 ]
+BaseOpt = Annotated[
+    str | None, typer.Option("--base", help="a map_server map's ground station X,Y (metres)")
+]
+SpawnOpt = Annotated[
+    str | None, typer.Option("--spawn", help="a map_server map's spawn disc X,Y,R (metres)")
+]
+RecordOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--record", help="write an MCAP recording of the run (FILE.mcap; alone: DIR/run.mcap)"
+    ),
+]
+LiveOpt = Annotated[
+    bool, typer.Option("--live", help="serve a Foxglove WebSocket live view of the run")
+]
+LivePortOpt = Annotated[
+    int, typer.Option("--live-port", min=0, max=65535, help="the live view's port")
+]
+LiveHostOpt = Annotated[
+    str, typer.Option("--live-host", help="the live view's address (0.0.0.0: every interface)")
+]
 
 
 def _options(**kw: object):
@@ -172,6 +193,12 @@ def run(
             "--certs", help="with --secure: certificates to use (default: new ones in OUT/certs)"
         ),
     ] = None,
+    base: BaseOpt = None,
+    spawn: SpawnOpt = None,
+    record: RecordOpt = None,
+    live: LiveOpt = False,
+    live_port: LivePortOpt = 8765,
+    live_host: LiveHostOpt = "127.0.0.1",
 ) -> None:
     """Deploy a swarm: a world server and one OS process per robot -> result.json, final.png."""
     from relayswarm.runconfig import UsageError, resolve
@@ -189,6 +216,8 @@ def run(
         closest_rule=closest_rule,
         exploration=exploration,
         fail=fail,
+        base=base,
+        spawn=spawn,
     )
     try:
         sc, world_map, failures = resolve(opts)
@@ -210,8 +239,16 @@ def run(
     out_dir.mkdir(parents=True, exist_ok=True)
     from relayswarm.report import print_summary
 
+    watch = None
+    if record is not None or live:
+        from relayswarm.viewing.commands import open_watch
+
+        try:
+            watch = open_watch(record, out_dir, live, live_host, live_port)
+        except ValueError as err:
+            raise _usage(str(err)) from None
     if transport is Transport.inproc:
-        result = _run_inproc(sc, world_map, failures, out_dir)
+        result = _run_inproc(sc, world_map, failures, out_dir, watch)
     else:
         from relayswarm.launcher import RunFailed, run_zenoh
 
@@ -226,6 +263,7 @@ def run(
                 tuple(connect or ()),
                 secure=secure,
                 certs_dir=certs,
+                watch=watch,
             )
         except RunFailed as err:
             typer.echo(f"error: {err}", err=True)
@@ -234,9 +272,11 @@ def run(
             typer.echo("interrupted: every child process was stopped", err=True)
             raise typer.Exit(130) from None
     print_summary(result, out_dir)
+    if watch is not None and watch.record is not None:
+        typer.echo(f"recording: {watch.record}")
 
 
-def _run_inproc(sc, world_map, failures, out_dir: Path) -> dict:
+def _run_inproc(sc, world_map, failures, out_dir: Path, watch=None) -> dict:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -270,7 +310,16 @@ def _run_inproc(sc, world_map, failures, out_dir: Path) -> dict:
                     status=status_line(s.t, s.coverage_m2, s.connected_fraction),
                 )
 
-        wall = run_inproc(episode, show)
+        feed = None
+        if watch is not None:
+            from relayswarm.viewing.feed import InprocFeed
+
+            feed = InprocFeed(watch, episode)
+        try:
+            wall = run_inproc(episode, show, observer=feed)
+        finally:
+            if feed is not None:
+                feed.close(episode)
     return finish(
         episode,
         out_dir,
@@ -331,6 +380,8 @@ def world(
             "pending --fail from it; --out defaults to DIR)",
         ),
     ] = None,
+    base: BaseOpt = None,
+    spawn: SpawnOpt = None,
 ) -> None:
     """Only the world server, for multi-host runs: robots join with `relayswarm agent`."""
     from relayswarm.processes import die_with_parent
@@ -350,6 +401,8 @@ def world(
         "--closest-rule": closest_rule,
         "--exploration": exploration,
         "--fail": fail or None,
+        "--base": base,
+        "--spawn": spawn,
     }
     opts = _options(
         scenario=scenario or "office",
@@ -364,6 +417,8 @@ def world(
         closest_rule=closest_rule,
         exploration=exploration,
         fail=fail,
+        base=base,
+        spawn=spawn,
     )
     try:
         checkpoint = None
@@ -530,6 +585,58 @@ def _agent_hardware(name: str, config: Path | None) -> None:
         f"agent done ({name}): {stats.steps} steps, {stats.stale_stops} stale stops, "
         f"{stats.rejected} rejected" + (f"; {extra}" if extra is not None else "")
     )
+
+
+@app.command()
+def view(
+    connect: Annotated[
+        list[str], typer.Option("--connect", help="a zenoh endpoint of the run, e.g. the world's")
+    ],
+    run_id: Annotated[str, typer.Option("--run-id", help="the run to watch")],
+    live_port: Annotated[
+        int | None,
+        typer.Option(
+            "--live-port", min=0, max=65535, help="serve the live view here (default 8765)"
+        ),
+    ] = None,
+    live_host: LiveHostOpt = "127.0.0.1",
+    record: Annotated[
+        Path | None, typer.Option("--record", help="write an MCAP recording (FILE.mcap)")
+    ] = None,
+    zenoh_config: ZenohConfigOpt = None,
+) -> None:
+    """Watch a running world over zenoh, read-only: a live Foxglove view and/or a recording."""
+    from relayswarm.viewing.commands import view as run_view
+
+    try:
+        code = run_view(
+            tuple(connect), run_id, live_port, live_host, record, zenoh_config, _stop_event()
+        )
+    except ValueError as err:
+        raise _usage(str(err)) from None
+    raise typer.Exit(code)
+
+
+@app.command()
+def replay(
+    recording: Annotated[Path, typer.Argument(help="an MCAP file from --record or view")],
+    out: Annotated[Path, typer.Option("--out", help="ANIM.gif or ANIM.mp4 (mp4 needs ffmpeg)")],
+    speed: Annotated[
+        float, typer.Option(min=1e-3, help="simulated seconds per second of animation")
+    ] = 100.0,
+    from_t: Annotated[float | None, typer.Option("--from", min=0.0, help="start, sim s")] = None,
+    to_t: Annotated[float | None, typer.Option("--to", min=0.0, help="end, sim s")] = None,
+    fps: Annotated[int, typer.Option(min=1, max=60, help="frames per second")] = 10,
+    width: Annotated[float, typer.Option(min=2.0, max=30.0, help="inches at 100 dpi")] = 8.0,
+) -> None:
+    """An animation of a recorded deployment (walls, robots, links, time and coverage)."""
+    from relayswarm.viewing.replay import ReplayError, render
+
+    try:
+        frames = render(recording, out, speed, from_t, to_t, fps, width)
+    except ReplayError as err:
+        raise _usage(str(err)) from None
+    typer.echo(f"wrote {out} ({frames} frames at {fps} fps)")
 
 
 @app.command()
@@ -717,6 +824,9 @@ for _suite, _runs in (("paper", 10), ("ablations", 3), ("buildings", 3), ("beyon
 
 
 def main() -> None:
+    from relayswarm.viewing.commands import optional_record_value
+
+    sys.argv[1:] = optional_record_value(sys.argv[1:])
     try:
         code = app(standalone_mode=False)  # returns a typer.Exit's code instead of raising it
     except UsageError as err:  # typer vendors click; its UsageError is the base of BadParameter

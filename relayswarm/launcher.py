@@ -106,14 +106,20 @@ def run_zenoh(
     console: Console | None = None,
     secure: bool = False,
     certs_dir: Path | None = None,
+    watch: Any = None,
 ) -> dict[str, Any]:
-    """The whole run; `secure`: every session a mutual-TLS client of an ACL router instead."""
+    """The whole run; `secure`: every session a mutual-TLS client of an ACL router instead.
+
+    `watch`: a relayswarm.viewing Watch (``--record``/``--live``) fed from this observer's
+    session with what the world and the robots publish.
+    """
     import json
 
     console = console or Console(stderr=True)
     world_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     group = ProcessGroup(out_dir / "logs")
     session = None
+    feed = None
     launched_at = time.time()
     try:
         world_net = ["--listen", world_ep]
@@ -146,6 +152,10 @@ def run_zenoh(
             group.start_spawner()  # loads while the world starts
         session = _open_client(observer, world.proc, world.log)
         _wait_world_token(session, run_id, world.proc, world.log)
+        if watch is not None:
+            from relayswarm.viewing.feed import ZenohFeed
+
+            feed = ZenohFeed(session, run_id, watch)
         from relayswarm.spawner import SpawnerFailed
 
         jobs = [
@@ -163,6 +173,9 @@ def run_zenoh(
         )
         _follow(world, group, states, scenario, console)
         sub.undeclare()
+        if feed is not None:
+            feed.close(wait_finished_s=5.0 if world.proc.returncode == 0 else 0.0)
+            feed = None
         if world.proc.returncode != 0:
             raise RunFailed(
                 f"the world server exited with status {world.proc.returncode}:\n{_tail(world.log)}"
@@ -177,6 +190,8 @@ def run_zenoh(
         write_result(out_dir, result)
         return result
     finally:
+        if feed is not None:
+            feed.close()
         if session is not None:
             session.close()
         group.stop_all()

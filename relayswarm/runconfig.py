@@ -28,6 +28,8 @@ class RunOptions:
     closest_rule: str | None = None
     exploration: str | None = None
     fail: tuple[str, ...] = ()
+    base: str | None = None  # a map_server map's ground station, "X,Y"
+    spawn: str | None = None  # and its spawn disc, "X,Y,R"
 
     def as_args(self) -> list[str]:
         """The same options as command-line arguments, to hand to a child process."""
@@ -42,6 +44,8 @@ class RunOptions:
             ("--mode", self.mode),
             ("--closest-rule", self.closest_rule),
             ("--exploration", self.exploration),
+            ("--base", self.base),
+            ("--spawn", self.spawn),
         ):
             if value is not None:
                 args += [flag, str(value)]
@@ -69,7 +73,12 @@ def resolve(opts: RunOptions) -> tuple[Scenario, MapModel, list[FailSpec]]:
                 "controller.exploration": opts.exploration,
             }
         )
-        world_map = load_map(sc.map)
+        if opts.base is not None or opts.spawn is not None:
+            from worldserver.rosmap import load_rosmap
+
+            world_map = load_rosmap(sc.map, opts.base, opts.spawn)
+        else:
+            world_map = load_map(sc.map)
         failures = [parse_fail(f, sc.robots) for f in opts.fail]
     except (ScenarioError, MapError, ValueError) as err:
         raise UsageError(str(err)) from None

@@ -93,7 +93,14 @@ class MapModel:
 
 
 def load_map(name_or_path: str | os.PathLike[str]) -> MapModel:
-    """A built-in map by name (shipped in ``relayswarm/maps/``) or a GeoJSON file by path."""
+    """A built-in map by name (shipped in ``relayswarm/maps/``) or a GeoJSON file by path.
+
+    A ``.yaml``/``.yml`` path is a ROS map_server map (:mod:`worldserver.rosmap`).
+    """
+    if str(name_or_path).lower().endswith((".yaml", ".yml")):
+        from worldserver.rosmap import load_rosmap
+
+        return load_rosmap(name_or_path)
     if isinstance(name_or_path, str) and name_or_path in BUILTIN_MAPS:
         source = f"built-in map {name_or_path!r}"
         resource = resources.files("relayswarm.maps").joinpath(f"{name_or_path}.geojson")

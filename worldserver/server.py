@@ -83,6 +83,7 @@ class WorldServer:
         self._rejoining: dict[int, float] = {}  # crashed robot -> when a new agent claimed it
         self._scheduled: dict[int, float] = {}  # --fail kills sent, not yet seen
         self.tick0_wall: float | None = None
+        self._states: Any = None  # worldserver.observe.StateStream, made on the first state
 
     # ------------------------------------------------------------ lifecycle
 
@@ -356,16 +357,11 @@ class WorldServer:
     # ------------------------------------------------------------ the loop
 
     def _publish_state(self, finished: bool = False) -> None:
-        ep = self.episode
-        s = ep.latest
-        state = WorldState(
-            ep.world.tick,
-            ep.world.t,
-            tuple(ep.world.robot_states()),
-            s.coverage_m2,
-            s.connected_fraction,
-            finished,
-        )
+        if self._states is None:
+            from worldserver.observe import StateStream
+
+            self._states = StateStream(self.episode.map)
+        state = self._states.next(self.episode, finished)
         self._state_pub.put(encode(state))
         if self.on_state:
             self.on_state(state)
