@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 from pathlib import Path
 
 from relayswarm.viewing.recording import LiveOptions, Watch
@@ -55,6 +56,7 @@ def view(
     record: Path | None,
     zenoh_config: Path | None,
     stop: threading.Event,
+    connect_timeout_s: float = 30.0,
 ) -> int:
     """Join the run as a read-only zenoh client until its final state (or Ctrl-C)."""
     import zenoh
@@ -75,12 +77,17 @@ def view(
         live = LiveOptions(live_host, 8765 if live_port is None else live_port)
     settings = ZenohSettings(mode="client", connect=connect, config_file=zenoh_config)
     watch = _start(record, live)
-    try:
-        session = zenoh.open(settings.to_config())
-    except zenoh.ZError as err:
-        watch.close()
-        print(f"error: cannot connect to {', '.join(connect)}: {err}", flush=True)
-        return 1
+    deadline = time.monotonic() + connect_timeout_s
+    while True:  # the run may not be up yet
+        try:
+            session = zenoh.open(settings.to_config())
+            break
+        except zenoh.ZError as err:
+            if stop.is_set() or time.monotonic() > deadline:
+                watch.close()
+                print(f"error: cannot connect to {', '.join(connect)}: {err}", flush=True)
+                return 1
+            time.sleep(0.2)
     with session:
         feed = ZenohFeed(session, run_id, watch)
         where = []

@@ -97,10 +97,10 @@ def render(
     first, last = states[0]["t"], states[-1]["t"]
     t0 = first if t_from is None else t_from
     t1 = last if t_to is None else t_to
-    if t1 < t0:
-        raise ReplayError(f"--from {t0:g} is after --to {t1:g}")
     if t0 > last or t1 < first:
         raise ReplayError(f"the recording covers t={first:g}..{last:g} s, not {t0:g}..{t1:g}")
+    if t1 < t0:
+        raise ReplayError(f"--from {t0:g} is after --to {t1:g}")
     times = frame_times(t0, t1, speed, fps)
     state_t = np.array([s["t"] for s in states])
     index = np.clip(np.searchsorted(state_t, times + 1e-9, side="right") - 1, 0, len(states) - 1)
@@ -175,7 +175,7 @@ def render(
         off = [[r["x"], r["y"]] for r in s["robots"] if r["alive"] and not r["connected"]]
         cut.set_offsets(np.array(off).reshape(-1, 2))
         label.set_text(
-            f"t = {times[k]:6.0f} s   coverage {s['coverage_m2']:7.0f} m²\n"
+            f"t = {times[k]:7.1f} s  coverage {s['coverage_m2']:7.0f} m²\n"
             f"connected {100 * s['connected_fraction']:3.0f} %   links {len(s['links'])}"
         )
         return links, robots, cut, label
