@@ -148,7 +148,13 @@ def cells_to_polygons(mask: np.ndarray) -> shapely.Geometry:
             boxes.append(shapely.box(a, r, b, r + 1))
     if not boxes:
         return shapely.Polygon()
-    return shapely.coverage_union_all(boxes)
+    return shapely.union_all(boxes)
+
+
+def _simplify(geom: shapely.Geometry) -> shapely.Geometry:
+    """To a tolerance of one cell; first without the collinear vertices the cell edges leave,
+    which would otherwise anchor chords that cut a corner off."""
+    return shapely.simplify(shapely.simplify(geom, 0.0), 1.0, preserve_topology=True)
 
 
 def _parts(geom: shapely.Geometry) -> list[shapely.Polygon]:
@@ -194,7 +200,7 @@ def to_geojson(
     path = Path(yaml_path)
     occupied, free, res, origin, name = occupancy(path)
     b, s = _sites(path, base, spawn)
-    walls = shapely.simplify(cells_to_polygons(occupied), 1.0, preserve_topology=True)
+    walls = _simplify(cells_to_polygons(occupied))
     known_mask = occupied | free
     if known_mask.all():
         h, w = known_mask.shape
@@ -205,10 +211,8 @@ def to_geojson(
         biggest = max(known, key=lambda g: g.area)
         outline = shapely.Polygon(biggest.exterior)
         unknown = shapely.difference(outline, biggest)  # the holes of the known area
-        pockets = [
-            g for g in _parts(shapely.simplify(unknown, 1.0, preserve_topology=True)) if g.area >= 1
-        ]
-    outline = shapely.simplify(outline, 1.0, preserve_topology=True)
+        pockets = [g for g in _parts(_simplify(unknown)) if g.area >= 1]
+    outline = _simplify(outline)
     features: list[dict[str, Any]] = [
         {
             "type": "Feature",
