@@ -147,6 +147,7 @@ def test_a_real_map_server_layout_loads(tmp_path: Path, suffix: str) -> None:
     assert not walls.contains(door)
 
 
+@pytest.mark.e2e
 def test_a_short_run_on_a_map_server_map_covers_it(tmp_path: Path) -> None:
     path = _real_layout(tmp_path)
     out = tmp_path / "run"
@@ -186,6 +187,7 @@ def _cli_error(tmp: Path, path: Path, *extra: str) -> str:
     return lines[0]
 
 
+@pytest.mark.e2e
 def test_bad_map_server_files_exit_2_with_one_line(tmp_path: Path) -> None:
     good = _write(tmp_path, _room(), "good")
     assert "no such" in _cli_error(tmp_path, tmp_path / "nope.yaml") or "does not exist" in (

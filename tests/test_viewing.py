@@ -189,6 +189,7 @@ def test_run_record_has_every_channel_in_simulated_time_and_the_final_poses(
     assert not _final_poses(rec)[2][3]  # --fail 2@20: dead in the recording too
 
 
+@pytest.mark.e2e
 def test_inproc_record_final_poses_equal_result(tmp_path: Path) -> None:
     out = tmp_path / "run"
     r = relayswarm(
@@ -199,12 +200,60 @@ def test_inproc_record_final_poses_equal_result(tmp_path: Path) -> None:
     _assert_poses_equal(_final_poses(tmp_path / "x.mcap"), read_result(out)["robots_final"])
 
 
+@pytest.mark.e2e
 def test_record_must_be_mcap_and_bad_port_is_one_line(tmp_path: Path) -> None:
+    import socket
+
     r = relayswarm("run", "--transport", "inproc", "--record", str(tmp_path / "x.bag"))
     assert r.returncode == 2 and "must be an .mcap file" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = str(taken.getsockname()[1])
+        r = relayswarm("run", "--transport", "inproc", "--live", "--live-port", port)
+    assert r.returncode == 2 and f"--live-port {port}" in r.stderr and "in use" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
 
 
+def test_watch_writes_what_it_is_fed_in_simulated_time(tmp_path: Path) -> None:
+    """In process: a Watch fed two states and telemetry; read back with mcap."""
+    from common.messages import Telemetry
+    from relayswarm.viewing.recording import Watch
+
+    rec = tmp_path / "w.mcap"
+    w = Watch(rec)
+    w.state(_state(t=0.0, links=((0, 1, -50.0),), reach=(0, 1), map=VIEW))
+    w.telemetry(Telemetry(1, 5, 1.0, "BS2", "wall_following", 0.25, {0: 0.5, 2: 1.0}))
+    w.telemetry(Telemetry(1, 6, 1.2, "BS2", "wall_following", 0.3))  # < 1 s later: dropped
+    w.state(_state(t=1.0, tick=10, links=(), reach=(0,), finished=True))
+    w.close()
+    assert _channels(rec) == {
+        "/map": 1, "/world/map": 1, "/robots": 2, "/links": 2, "/metrics": 2,
+        "/world/state": 2, "/robot/1/telemetry": 1,
+    }  # fmt: skip
+    ((t, tel),) = _json(rec, "/robot/1/telemetry")
+    assert t == 10**9 and tel["behaviour_set"] == "BS2"
+    truth = math.atan2(1.0 - 2.0, 1.0 - 1.5) - 0.3  # to the base at (1, 1) from robot 1
+    b0 = tel["bearings"][0]
+    assert b0["neighbour"] == 0 and b0["truth_rad"] == pytest.approx(
+        math.atan2(math.sin(truth), math.cos(truth)), abs=1e-6
+    )
+    metrics = [m for _, m in _json(rec, "/metrics")]
+    assert [m["min_degree"] for m in metrics] == [1, 0] and metrics[0]["links"] == 1
+    states = [s for _, s in _json(rec, "/world/state")]
+    assert states[0]["robots"][0]["connected"] and not states[1]["robots"][0]["connected"]
+    assert [r["behaviour_set"] for r in states[1]["robots"]] == ["BS2", "dead"]
+
+
+def test_the_layout_file_in_the_repo_is_the_generated_one() -> None:
+    from relayswarm.viewing.layout import layout_json
+
+    path = Path(__file__).resolve().parents[1] / "docs" / "foxglove-layout.json"
+    assert path.read_text() == layout_json()
+
+
+@pytest.mark.e2e
 def test_default_run_without_viewing_options_is_unchanged(tmp_path: Path) -> None:
     """The same seed with and without --record: the same robots_final (viewing only reads)."""
     args = ["run", "--transport", "inproc", "--robots", "5", "--max-time", "30"]
@@ -353,6 +402,7 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out / "run.mcap"
 
 
+@pytest.mark.e2e
 def test_replay_writes_a_gif_with_the_expected_number_of_frames(
     recording: Path, tmp_path: Path
 ) -> None:
@@ -366,6 +416,7 @@ def test_replay_writes_a_gif_with_the_expected_number_of_frames(
         assert im.size[0] == 800
 
 
+@pytest.mark.e2e
 def test_replay_mp4_needs_ffmpeg(recording: Path, tmp_path: Path) -> None:
     mp4 = tmp_path / "a.mp4"
     r = relayswarm("replay", str(recording), "--out", str(mp4), "--speed", "10")
@@ -378,6 +429,7 @@ def test_replay_mp4_needs_ffmpeg(recording: Path, tmp_path: Path) -> None:
         assert mp4.stat().st_size > 0
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize(
     ("args", "message"),
     [
@@ -396,6 +448,7 @@ def test_replay_bad_options_are_one_line(
     assert len(r.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.e2e
 def test_replay_of_a_file_that_is_not_a_recording(tmp_path: Path) -> None:
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap file at all")

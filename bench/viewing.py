@@ -1,0 +1,154 @@
+"""The cost of watching a run: ticks/s of the default run (office, 20 robots, zenoh) plain,
+with ``--record``, with ``--live`` (a Foxglove WebSocket client subscribed to every channel,
+reading everything) and with both. Target: at most 10 % fewer ticks/s than plain.
+
+Conditions are interleaved (plain, record, live, both, plain, ...) so that a change of load
+on a shared machine hits them alike; the load average is printed next to each run. It also
+checks that every condition ends with the same ``robots_final`` (viewing only reads) and
+reports the recording's size, scaled to the full 6,000 s run.
+
+    python bench/viewing.py                         # 1,500 simulated s, 2 rounds
+    python bench/viewing.py --max-time 6000 --rounds 1 --json /tmp/viewing.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from lockstep import launch
+
+from common.zenoh_config import free_tcp_port
+
+CONDITIONS = ("plain", "record", "live", "record+live")
+PROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+
+
+class LiveClient(threading.Thread):
+    """Subscribes to every advertised channel and reads all it is sent, until stopped."""
+
+    def __init__(self, port: int) -> None:
+        super().__init__(daemon=True)
+        self.port, self.messages, self.bytes = port, 0, 0
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        from websockets.sync.client import connect
+
+        ws = None
+        while ws is None and not self.stop.is_set():
+            try:
+                ws = connect(f"ws://127.0.0.1:{self.port}", subprotocols=PROTOCOLS)
+            except OSError:
+                time.sleep(0.2)
+        if ws is None:
+            return
+        sub = 0
+        with ws:
+            while not self.stop.is_set():
+                try:
+                    frame = ws.recv(timeout=0.5)
+                except TimeoutError:
+                    continue
+                except Exception:  # the run ended: its server went away
+                    return
+                if isinstance(frame, str):
+                    msg = json.loads(frame)
+                    if msg.get("op") == "advertise":
+                        subs = []
+                        for ch in msg["channels"]:
+                            sub += 1
+                            subs.append({"id": sub, "channelId": ch["id"]})
+                        ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                else:
+                    self.messages += 1
+                    self.bytes += len(frame)
+
+
+def run_once(condition: str, max_time: float, out: Path) -> dict[str, object]:
+    cmd = [sys.executable, "-m", "relayswarm", "run", "--max-time", str(max_time)]
+    cmd += ["--out", str(out)]
+    client = None
+    if "record" in condition:
+        cmd += ["--record"]
+    if "live" in condition:
+        port = free_tcp_port()
+        cmd += ["--live", "--live-port", str(port)]
+        client = LiveClient(port)
+        client.start()
+    load = os.getloadavg()[0]
+    with (out.parent / f"{out.name}.log").open("wb") as log:
+        proc = launch(cmd, log, spawner=True)
+        code = proc.wait()
+    if client is not None:
+        client.stop.set()
+        client.join(timeout=5)
+    if code != 0:
+        raise SystemExit(f"{condition}: relayswarm run exited {code}; see {out}.log")
+    result = json.loads((out / "result.json").read_text())
+    rec = out / "run.mcap"
+    return {
+        "condition": condition,
+        "ticks_per_s": result["ticks"] / result["wall_time_s"],
+        "wall_time_s": result["wall_time_s"],
+        "load_before": round(load, 2),
+        "load_after": round(os.getloadavg()[0], 2),
+        "mcap_mb": rec.stat().st_size / 1e6 if rec.exists() else None,
+        "live_messages": client.messages if client is not None else None,
+        "robots_final": result["robots_final"],
+        "sim_time_s": result["sim_time_s"],
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--max-time", type=float, default=1500.0, help="simulated seconds per run")
+    ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds of all conditions")
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+    base = Path(tempfile.mkdtemp(prefix="bench_viewing_"))
+    runs = []
+    for k in range(args.rounds):
+        for condition in CONDITIONS:
+            r = run_once(condition, args.max_time, base / f"{condition}-{k}")
+            runs.append(r)
+            print(
+                f"round {k} {condition:<12} {r['ticks_per_s']:7.1f} ticks/s  "
+                f"load {r['load_before']:.2f} -> {r['load_after']:.2f}"
+                + (f"  mcap {r['mcap_mb']:.1f} MB" if r["mcap_mb"] else "")
+                + (f"  live msgs {r['live_messages']}" if r["live_messages"] is not None else ""),
+                flush=True,
+            )
+    plain = statistics.median(r["ticks_per_s"] for r in runs if r["condition"] == "plain")
+    print(f"\nthe default run for {args.max_time:g} simulated s, {args.rounds} round(s)")
+    print(f"{'condition':<14}{'median ticks/s':>16}{'vs plain':>10}{'load':>8}")
+    figures: dict[str, object] = {"max_time_s": args.max_time, "rounds": args.rounds}
+    for condition in CONDITIONS:
+        mine = [r for r in runs if r["condition"] == condition]
+        med = statistics.median(r["ticks_per_s"] for r in mine)
+        load = statistics.mean(r["load_before"] for r in mine)
+        print(f"{condition:<14}{med:>16.1f}{100 * (med / plain - 1):>+9.1f}%{load:>8.2f}")
+        figures[f"{condition}_ticks_per_s"] = round(med, 2)
+    sizes = [r["mcap_mb"] for r in runs if r["mcap_mb"]]
+    if sizes:
+        per_6000 = max(sizes) * 6000.0 / runs[0]["sim_time_s"]
+        print(f"recording: {max(sizes):.1f} MB, about {per_6000:.0f} MB for 6,000 s")
+        figures["mcap_mb"] = round(max(sizes), 2)
+    same = all(r["robots_final"] == runs[0]["robots_final"] for r in runs)
+    print(f"same robots_final in every run: {same}")
+    figures["same_robots_final"] = same
+    figures["runs"] = [{k: v for k, v in r.items() if k != "robots_final"} for r in runs]
+    if args.json is not None:
+        args.json.write_text(json.dumps(figures, indent=2) + "\n")
+        print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()
