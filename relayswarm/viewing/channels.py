@@ -78,9 +78,11 @@ def _colour(rgb: tuple[float, float, float], a: float = 1.0) -> Color:
 
 
 def rssi_rgb(dbm: float) -> tuple[float, float, float]:
-    """Red (weak) to green (strong), linear in dBm between the two ends of the scale."""
+    """Red (weak) through yellow to green (strong), linear in dBm along the scale."""
     u = min(max((dbm - RSSI_WEAK_DBM) / (RSSI_STRONG_DBM - RSSI_WEAK_DBM), 0.0), 1.0)
-    return (1.0 - u, 0.2 + 0.6 * u, 0.1)
+    if u < 0.5:
+        return (0.9, 0.15 + 1.4 * u, 0.1)
+    return (0.9 - 1.6 * (u - 0.5), 0.85 - 0.3 * (u - 0.5), 0.1)
 
 
 def _p(x: float, y: float, z: float = 0.0) -> Point3:

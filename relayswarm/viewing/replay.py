@@ -120,9 +120,10 @@ def render(
     xmin, xmax, ymin, ymax = min(xs), max(xs), min(ys), max(ys)
     pad = 0.04 * max(xmax - xmin, ymax - ymin, 1.0)
     xmin, xmax, ymin, ymax = xmin - pad, xmax + pad, ymin - pad, ymax + pad
-    height = min(max(width_in * (ymax - ymin) / (xmax - xmin) + 0.4, 2.0), 12.0)
-    fig, ax = plt.subplots(figsize=(width_in, height), dpi=100)
-    fig.subplots_adjust(0.01, 0.01, 0.99, 0.99)
+    band = 0.45  # inches above the map for the time, coverage and the legend
+    height = min(max(width_in * (ymax - ymin) / (xmax - xmin), 1.5), 12.0) + band
+    fig = plt.figure(figsize=(width_in, height), dpi=100)
+    ax = fig.add_axes((0.0, 0.0, 1.0, 1.0 - band / height))
     ax.set_xlim(xmin, xmax)
     ax.set_ylim(ymin, ymax)
     ax.set_aspect("equal")
@@ -137,25 +138,16 @@ def render(
         ax.add_patch(_patch([world_map["spawn"]], fill=False, ec="tab:green", lw=0.8, ls="--"))
         base = tuple(world_map["base"])
         ax.plot(*base, marker="s", ms=7, color="black", ls="none")
-    links = LineCollection([], linewidths=1.0, alpha=0.8, zorder=2)
+    links = LineCollection([], linewidths=1.0, alpha=0.9, zorder=2)
     ax.add_collection(links)
     cut = ax.scatter([], [], s=110, facecolors="none", edgecolors="red", linewidths=1.2, zorder=3)
     robots = ax.scatter([], [], s=28, zorder=4, edgecolors="white", linewidths=0.4)
-    label = ax.text(
-        0.01,
-        0.99,
-        "",
-        transform=ax.transAxes,
-        va="top",
-        ha="left",
-        fontsize=9,
-        family="monospace",
-        bbox={"fc": "white", "ec": "none", "alpha": 0.8},
-        zorder=5,
-    )
-    for name, colour in SET_COLOURS.items():
-        ax.plot([], [], "o", color=colour, label=name, ls="none", ms=5)
-    ax.legend(loc="lower right", fontsize=7, framealpha=0.8, ncol=4)
+    label = fig.text(0.01, 0.99, "", va="top", ha="left", fontsize=9, family="monospace")
+    handles = [
+        ax.plot([], [], "o", color=colour, label=name, ls="none", ms=5)[0]
+        for name, colour in SET_COLOURS.items()
+    ]
+    fig.legend(handles=handles, loc="upper right", fontsize=8, ncol=4, frameon=False)
 
     def draw(k: int) -> Any:
         s = states[index[k]]
@@ -175,8 +167,8 @@ def render(
         off = [[r["x"], r["y"]] for r in s["robots"] if r["alive"] and not r["connected"]]
         cut.set_offsets(np.array(off).reshape(-1, 2))
         label.set_text(
-            f"t = {times[k]:7.1f} s  coverage {s['coverage_m2']:7.0f} m²\n"
-            f"connected {100 * s['connected_fraction']:3.0f} %   links {len(s['links'])}"
+            f"t = {times[k]:6.1f} s  coverage {s['coverage_m2']:5.0f} m²\n"
+            f"connected {100 * s['connected_fraction']:3.0f} %  links {len(s['links'])}"
         )
         return links, robots, cut, label
 
