@@ -28,6 +28,7 @@ class RunOptions:
     closest_rule: str | None = None
     exploration: str | None = None
     fail: tuple[str, ...] = ()
+    radio: str | None = None
     base: str | None = None  # a map_server map's ground station, "X,Y"
     spawn: str | None = None  # and its spawn disc, "X,Y,R"
 
@@ -44,6 +45,7 @@ class RunOptions:
             ("--mode", self.mode),
             ("--closest-rule", self.closest_rule),
             ("--exploration", self.exploration),
+            ("--radio", self.radio),
             ("--base", self.base),
             ("--spawn", self.spawn),
         ):
@@ -73,6 +75,8 @@ def resolve(opts: RunOptions) -> tuple[Scenario, MapModel, list[FailSpec]]:
                 "controller.exploration": opts.exploration,
             }
         )
+        if opts.radio is not None:
+            sc = scen.with_radio(sc, opts.radio)
         if opts.base is not None or opts.spawn is not None:
             from worldserver.rosmap import load_rosmap
 
