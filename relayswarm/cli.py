@@ -125,6 +125,13 @@ RecordOpt = Annotated[
         "--record", help="write an MCAP recording of the run (FILE.mcap; alone: DIR/run.mcap)"
     ),
 ]
+RecordFieldOpt = Annotated[
+    bool,
+    typer.Option(
+        "--record-field",
+        help="with --record/--live: the RSSI heat map as a Grid on /field every 30 simulated s",
+    ),
+]
 LiveOpt = Annotated[
     bool, typer.Option("--live", help="serve a Foxglove WebSocket live view of the run")
 ]
@@ -205,6 +212,7 @@ def run(
     base: BaseOpt = None,
     spawn: SpawnOpt = None,
     record: RecordOpt = None,
+    record_field: RecordFieldOpt = False,
     live: LiveOpt = False,
     live_port: LivePortOpt = 8765,
     live_host: LiveHostOpt = "127.0.0.1",
@@ -250,11 +258,14 @@ def run(
     from relayswarm.report import print_summary
 
     watch = None
+    if record_field and record is None and not live:
+        raise _usage("--record-field goes with --record or --live")
     if record is not None or live:
         from relayswarm.viewing.commands import open_watch
 
+        field = (sc, world_map) if record_field else None
         try:
-            watch = open_watch(record, out_dir, live, live_host, live_port)
+            watch = open_watch(record, out_dir, live, live_host, live_port, field)
         except ValueError as err:
             raise _usage(str(err)) from None
     if transport is Transport.inproc:

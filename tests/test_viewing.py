@@ -454,3 +454,44 @@ def test_replay_of_a_file_that_is_not_a_recording(tmp_path: Path) -> None:
     bad.write_bytes(b"not an mcap file at all")
     r = relayswarm("replay", str(bad), "--out", str(tmp_path / "a.gif"))
     assert r.returncode == 2 and "not a readable relayswarm recording" in r.stderr
+
+
+def test_record_field_writes_the_rssi_heat_map_as_a_grid(tmp_path: Path) -> None:
+    """--record-field: a foxglove Grid on /field, strongest at the nodes, silent far away."""
+    import numpy as np
+
+    from common.scenario import load
+    from relayswarm.viewing.field import FIELD_EVERY_S
+    from relayswarm.viewing.recording import Watch
+    from worldserver.maps import load_map
+    from worldserver.observe import map_view
+
+    sc = load("office")
+    world_map = load_map(sc.map)
+    rec = tmp_path / "f.mcap"
+    w = Watch(rec, field=(sc, world_map))
+    robots = (RobotState(1, 5.0, 15.0, 0.0, True), RobotState(2, 50.0, 15.0, 0.0, False))
+    for k in range(3):  # t = 0, 20, 40: grids at 0 and 40 (every 30 s), and the last
+        last = k == 2
+        w.state(_state(t=20.0 * k, robots=robots, map=map_view(world_map), finished=last))
+    w.close()
+    grids = _decoded(rec, "/field")
+    assert [t for t, _ in grids] == [0, 40 * 10**9] and FIELD_EVERY_S == 30.0
+    _, g = grids[-1]
+    cell = np.dtype(
+        [("rssi_dbm", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1"), ("alpha", "u1")]
+    )
+    assert [f.name for f in g.fields] == list(cell.names) and g.cell_stride == cell.itemsize
+    data = np.frombuffer(g.data, dtype=cell).reshape(-1, g.column_count)
+    size = g.cell_size.x
+
+    def at(x: float, y: float) -> Any:
+        col = int((x - g.pose.position.x) / size)
+        row = int((y - g.pose.position.y) / size)
+        return data[row, col]
+
+    base = world_map.base
+    near = at(base[0] + 1.0, base[1])
+    assert near["rssi_dbm"] > -50.0 and near["alpha"] > 0
+    far = at(95.0, 25.0)  # 90 m from every live node; robot 2 (nearer) is dead
+    assert not far["alpha"]

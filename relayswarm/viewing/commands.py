@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 from relayswarm.viewing.recording import LiveOptions, Watch
 
@@ -30,22 +31,30 @@ def _check_record(path: Path) -> Path:
     return path
 
 
-def _start(record: Path | None, live: LiveOptions | None) -> Watch:
+def _start(
+    record: Path | None, live: LiveOptions | None, field: tuple[Any, Any] | None = None
+) -> Watch:
     try:
-        return Watch(record, live)
+        return Watch(record, live, field=field)
     except (OSError, RuntimeError) as err:  # a taken port, an unwritable file
         what = f"--live-port {live.port}" if live is not None else f"--record {record}"
         raise ValueError(f"{what}: {err}") from None
 
 
 def open_watch(
-    record: str | None, out_dir: Path, live: bool, live_host: str, live_port: int
+    record: str | None,
+    out_dir: Path,
+    live: bool,
+    live_host: str,
+    live_port: int,
+    field: tuple[Any, Any] | None = None,
 ) -> Watch:
-    """``run``'s sinks: ``record`` "" means DIR/run.mcap; ValueError names a bad option."""
+    """``run``'s sinks: ``record`` "" means DIR/run.mcap; ``field`` (scenario, map) adds the
+    ``--record-field`` heat map; ValueError names a bad option."""
     path = None
     if record is not None:
         path = _check_record(Path(record) if record else out_dir / DEFAULT_RECORDING)
-    return _start(path, LiveOptions(live_host, live_port) if live else None)
+    return _start(path, LiveOptions(live_host, live_port) if live else None, field)
 
 
 def view(

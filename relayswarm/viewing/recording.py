@@ -38,8 +38,13 @@ class Watch:
     """One run's recording and/or live view; ``close()`` finishes the file and stops the server."""
 
     def __init__(
-        self, record: Path | None = None, live: LiveOptions | None = None, name: str = "relayswarm"
+        self,
+        record: Path | None = None,
+        live: LiveOptions | None = None,
+        name: str = "relayswarm",
+        field: tuple[Any, Any] | None = None,
     ) -> None:
+        """``field``: (scenario, map) of the run, for ``--record-field``'s heat map."""
         if record is None and live is None:
             raise ValueError("nothing to do: neither a recording nor a live view")
         self.context = foxglove.Context()
@@ -60,6 +65,11 @@ class Watch:
                 server_listener=self._listener,
             )
         self.scene = Scene(self.context)
+        self._field = None
+        if field is not None:
+            from relayswarm.viewing.field import FieldRecorder
+
+            self._field = FieldRecorder(*field, self.context)
         self.last: WorldState | None = None
         self.states = 0
 
@@ -78,6 +88,8 @@ class Watch:
 
     def state(self, state: WorldState) -> None:
         self.scene.log_state(state)
+        if self._field is not None:
+            self._field(state)
         self.last = state
         self.states += 1
         if self.server is not None:
