@@ -495,3 +495,18 @@ def test_record_field_writes_the_rssi_heat_map_as_a_grid(tmp_path: Path) -> None
     assert near["rssi_dbm"] > -50.0 and near["alpha"] > 0
     far = at(95.0, 25.0)  # 90 m from every live node; robot 2 (nearer) is dead
     assert not far["alpha"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (["run", "--record"], ["run", "--record", ""]),
+        (["run", "--record", "--live"], ["run", "--record", "", "--live"]),
+        (["run", "--record", "x.mcap"], ["run", "--record", "x.mcap"]),
+        (["view", "--record", "--x"], ["view", "--record", "--x"]),  # view's FILE is required
+    ],
+)
+def test_a_bare_run_record_means_the_default_file(argv: list[str], expected: list[str]) -> None:
+    from relayswarm.viewing.commands import optional_record_value
+
+    assert optional_record_value(argv) == expected
