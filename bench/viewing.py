@@ -3,7 +3,12 @@ with ``--record``, with ``--live`` (a Foxglove WebSocket client subscribed to ev
 reading everything) and with both. Target: at most 10 % fewer ticks/s than plain.
 
 Conditions are interleaved (plain, record, live, both, plain, ...) so that a change of load
-on a shared machine hits them alike; the load average is printed next to each run. It also
+on a shared machine hits them alike; the load average is printed next to each run. On a
+loaded machine ticks/s swings by tens of per cent from run to run, so the bench also reports
+the CPU milliseconds per tick of the whole run (launcher, world, agents: every process
+``relayswarm run`` started and reaped, from ``RUSAGE_CHILDREN``): what watching adds to that
+is its cost whatever the load (on a saturated machine, throughput drops by that share). The
+live client is this process's thread and is not counted (a real viewer runs elsewhere). It also
 checks that every condition ends with the same ``robots_final`` (viewing only reads) and
 reports the recording's size, scaled to the full 6,000 s run.
 
@@ -16,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import sys
 import tempfile
@@ -84,9 +90,12 @@ def run_once(condition: str, max_time: float, out: Path) -> dict[str, object]:
         client = LiveClient(port)
         client.start()
     load = os.getloadavg()[0]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     with (out.parent / f"{out.name}.log").open("wb") as log:
         proc = launch(cmd, log, spawner=True)
         code = proc.wait()
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_s = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     if client is not None:
         client.stop.set()
         client.join(timeout=5)
@@ -97,6 +106,7 @@ def run_once(condition: str, max_time: float, out: Path) -> dict[str, object]:
     return {
         "condition": condition,
         "ticks_per_s": result["ticks"] / result["wall_time_s"],
+        "cpu_ms_per_tick": 1e3 * cpu_s / result["ticks"],
         "wall_time_s": result["wall_time_s"],
         "load_before": round(load, 2),
         "load_after": round(os.getloadavg()[0], 2),
@@ -121,21 +131,32 @@ def main() -> None:
             runs.append(r)
             print(
                 f"round {k} {condition:<12} {r['ticks_per_s']:7.1f} ticks/s  "
+                f"{r['cpu_ms_per_tick']:6.2f} CPU ms/tick  "
                 f"load {r['load_before']:.2f} -> {r['load_after']:.2f}"
                 + (f"  mcap {r['mcap_mb']:.1f} MB" if r["mcap_mb"] else "")
                 + (f"  live msgs {r['live_messages']}" if r["live_messages"] is not None else ""),
                 flush=True,
             )
-    plain = statistics.median(r["ticks_per_s"] for r in runs if r["condition"] == "plain")
+
+    def median(condition: str, key: str) -> float:
+        return statistics.median(r[key] for r in runs if r["condition"] == condition)
+
+    plain, plain_cpu = median("plain", "ticks_per_s"), median("plain", "cpu_ms_per_tick")
     print(f"\nthe default run for {args.max_time:g} simulated s, {args.rounds} round(s)")
-    print(f"{'condition':<14}{'median ticks/s':>16}{'vs plain':>10}{'load':>8}")
+    print(
+        f"{'condition':<14}{'ticks/s':>10}{'vs plain':>10}{'CPU ms/tick':>13}{'vs plain':>10}"
+        f"{'load':>8}"
+    )
     figures: dict[str, object] = {"max_time_s": args.max_time, "rounds": args.rounds}
     for condition in CONDITIONS:
-        mine = [r for r in runs if r["condition"] == condition]
-        med = statistics.median(r["ticks_per_s"] for r in mine)
-        load = statistics.mean(r["load_before"] for r in mine)
-        print(f"{condition:<14}{med:>16.1f}{100 * (med / plain - 1):>+9.1f}%{load:>8.2f}")
+        med, cpu = median(condition, "ticks_per_s"), median(condition, "cpu_ms_per_tick")
+        load = statistics.mean(r["load_before"] for r in runs if r["condition"] == condition)
+        print(
+            f"{condition:<14}{med:>10.1f}{100 * (med / plain - 1):>+9.1f}%{cpu:>13.2f}"
+            f"{100 * (cpu / plain_cpu - 1):>+9.1f}%{load:>8.2f}"
+        )
         figures[f"{condition}_ticks_per_s"] = round(med, 2)
+        figures[f"{condition}_cpu_ms_per_tick"] = round(cpu, 3)
     sizes = [r["mcap_mb"] for r in runs if r["mcap_mb"]]
     if sizes:
         per_6000 = max(sizes) * 6000.0 / runs[0]["sim_time_s"]
