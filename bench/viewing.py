@@ -8,7 +8,10 @@ loaded machine ticks/s swings by tens of per cent from run to run, so the bench 
 the CPU milliseconds per tick of the whole run (launcher, world, agents: every process
 ``relayswarm run`` started and reaped, from ``RUSAGE_CHILDREN``): what watching adds to that
 is its cost whatever the load (on a saturated machine, throughput drops by that share). The
-live client is this process's thread and is not counted (a real viewer runs elsewhere). It also
+launcher's own CPU seconds (sampled with psutil until it exits; the recorder and the live
+server run in it) are reported on their own too: with neither option the launcher only
+follows progress, so its extra CPU is what watching costs. The live client is this process's
+thread and is not counted (a real viewer runs elsewhere). It also
 checks that every condition ends with the same ``robots_final`` (viewing only reads) and
 reports the recording's size, scaled to the full 6,000 s run.
 
@@ -23,6 +26,7 @@ import json
 import os
 import resource
 import statistics
+import subprocess
 import sys
 import tempfile
 import threading
@@ -78,6 +82,22 @@ class LiveClient(threading.Thread):
                     self.bytes += len(frame)
 
 
+def _follow_cpu(proc: subprocess.Popen[bytes], every_s: float = 0.25) -> float:
+    """The process's own CPU seconds (all its threads), last sampled before it exits."""
+    import psutil
+
+    last = 0.0
+    try:
+        p = psutil.Process(proc.pid)
+        while proc.poll() is None:
+            t = p.cpu_times()
+            last = t.user + t.system
+            time.sleep(every_s)
+    except psutil.NoSuchProcess:
+        pass
+    return last
+
+
 def run_once(condition: str, max_time: float, out: Path) -> dict[str, object]:
     cmd = [sys.executable, "-m", "relayswarm", "run", "--max-time", str(max_time)]
     cmd += ["--out", str(out)]
@@ -93,6 +113,7 @@ def run_once(condition: str, max_time: float, out: Path) -> dict[str, object]:
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     with (out.parent / f"{out.name}.log").open("wb") as log:
         proc = launch(cmd, log, spawner=True)
+        launcher_cpu = _follow_cpu(proc)
         code = proc.wait()
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu_s = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -107,6 +128,8 @@ def run_once(condition: str, max_time: float, out: Path) -> dict[str, object]:
         "condition": condition,
         "ticks_per_s": result["ticks"] / result["wall_time_s"],
         "cpu_ms_per_tick": 1e3 * cpu_s / result["ticks"],
+        "cpu_s": cpu_s,
+        "launcher_cpu_s": launcher_cpu,
         "wall_time_s": result["wall_time_s"],
         "load_before": round(load, 2),
         "load_after": round(os.getloadavg()[0], 2),
@@ -131,7 +154,7 @@ def main() -> None:
             runs.append(r)
             print(
                 f"round {k} {condition:<12} {r['ticks_per_s']:7.1f} ticks/s  "
-                f"{r['cpu_ms_per_tick']:6.2f} CPU ms/tick  "
+                f"{r['cpu_ms_per_tick']:6.2f} CPU ms/tick  launcher {r['launcher_cpu_s']:5.1f} s  "
                 f"load {r['load_before']:.2f} -> {r['load_after']:.2f}"
                 + (f"  mcap {r['mcap_mb']:.1f} MB" if r["mcap_mb"] else "")
                 + (f"  live msgs {r['live_messages']}" if r["live_messages"] is not None else ""),
@@ -145,16 +168,21 @@ def main() -> None:
     print(f"\nthe default run for {args.max_time:g} simulated s, {args.rounds} round(s)")
     print(
         f"{'condition':<14}{'ticks/s':>10}{'vs plain':>10}{'CPU ms/tick':>13}{'vs plain':>10}"
-        f"{'load':>8}"
+        f"{'launcher CPU':>14}{'of run CPU':>12}{'load':>8}"
     )
     figures: dict[str, object] = {"max_time_s": args.max_time, "rounds": args.rounds}
     for condition in CONDITIONS:
         med, cpu = median(condition, "ticks_per_s"), median(condition, "cpu_ms_per_tick")
         load = statistics.mean(r["load_before"] for r in runs if r["condition"] == condition)
+        launcher = median(condition, "launcher_cpu_s")
+        extra = launcher - median("plain", "launcher_cpu_s")
+        share = 100 * extra / median(condition, "cpu_s")
         print(
             f"{condition:<14}{med:>10.1f}{100 * (med / plain - 1):>+9.1f}%{cpu:>13.2f}"
-            f"{100 * (cpu / plain_cpu - 1):>+9.1f}%{load:>8.2f}"
+            f"{100 * (cpu / plain_cpu - 1):>+9.1f}%{launcher:>12.1f} s{share:>+11.1f}%{load:>8.2f}"
         )
+        figures[f"{condition}_launcher_cpu_s"] = round(launcher, 2)
+        figures[f"{condition}_extra_cpu_share"] = round(share / 100, 4)
         figures[f"{condition}_ticks_per_s"] = round(med, 2)
         figures[f"{condition}_cpu_ms_per_tick"] = round(cpu, 3)
     sizes = [r["mcap_mb"] for r in runs if r["mcap_mb"]]
