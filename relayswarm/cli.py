@@ -157,7 +157,7 @@ def _usage(message: str) -> typer.Exit:
 
 
 def _stop_event() -> threading.Event:
-    from relayswarm.processes import install_signal_handlers
+    from relayswarm.lifecycle import install_signal_handlers
 
     stop = threading.Event()
     install_signal_handlers(stop)
@@ -273,7 +273,8 @@ def run(
     if transport is Transport.inproc:
         result = _run_inproc(sc, world_map, failures, out_dir, watch)
     else:
-        from relayswarm.launcher import RunFailed, run_zenoh
+        from relayswarm.errors import RunFailed
+        from relayswarm.launcher import run_zenoh
 
         signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
         try:
@@ -411,7 +412,7 @@ def world(
     spawn: SpawnOpt = None,
 ) -> None:
     """Only the world server, for multi-host runs: robots join with `relayswarm agent`."""
-    from relayswarm.processes import die_with_parent
+    from relayswarm.lifecycle import die_with_parent
     from relayswarm.runconfig import UsageError, resolve
 
     die_with_parent()
@@ -541,7 +542,7 @@ def agent(
     ] = None,
 ) -> None:
     """One robot: the agent program with the simulator driver, or a hardware one (--driver)."""
-    from relayswarm.processes import die_with_parent
+    from relayswarm.lifecycle import die_with_parent
 
     die_with_parent()
     if driver != "sim":
@@ -694,7 +695,7 @@ def router(
 ) -> None:
     """A zenoh router, for machines without zenohd: worlds and agents connect to it."""
     from common.zenoh_config import ZenohSettings
-    from relayswarm.processes import die_with_parent
+    from relayswarm.lifecycle import die_with_parent
     from relayswarm.router import serve
 
     die_with_parent()

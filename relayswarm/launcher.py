@@ -30,29 +30,20 @@ from common import keys
 from common.messages import WireError, WorldState, decode
 from common.scenario import Scenario
 from common.zenoh_config import ZenohSettings, free_tcp_port
-from relayswarm.processes import LAUNCHED_AT_ENV, ProcessGroup
+from relayswarm.errors import RunFailed
+from relayswarm.lifecycle import LAUNCHED_AT_ENV
+from relayswarm.processes import ProcessGroup
 from relayswarm.report import status_line
 from relayswarm.runconfig import RunOptions
+from relayswarm.spawner import SpawnerFailed
 
-__all__ = ["LAUNCHED_AT_ENV", "SPAWNER_ENV", "RunFailed", "run_zenoh"]
+__all__ = ["SPAWNER_ENV", "run_zenoh"]
 SPAWNER_ENV = "RELAYSWARM_SPAWNER"  # "0": one fresh interpreter per agent, no spawner
 
 
 def use_spawner() -> bool:
     """Fork agents from the pre-loaded spawner unless turned off or unsupported here."""
     return os.environ.get(SPAWNER_ENV, "1") != "0" and sys.platform.startswith("linux")
-
-
-class RunFailed(RuntimeError):
-    """A child process failed: the message says which and quotes its log.
-
-    ``status``: the exit status the command gives, 2 when the world refused its input (it exits
-    2 on bad input too), else 1 (an internal failure).
-    """
-
-    def __init__(self, message: str, status: int = 1) -> None:
-        super().__init__(message)
-        self.status = status
 
 
 def _world_exited(world_proc: Any, world_log: Path) -> RunFailed:
@@ -167,8 +158,6 @@ def run_zenoh(
             from relayswarm.viewing.feed import ZenohFeed
 
             feed = ZenohFeed(session, run_id, watch)
-        from relayswarm.spawner import SpawnerFailed
-
         jobs = [
             (rid, ["agent", "--run-id", run_id, *agent_net, "--robot-id", str(rid)])
             for rid in range(1, scenario.robots + 1)

@@ -1,8 +1,7 @@
 """Child processes that never outlive their parent, and stop cleanly on SIGINT/SIGTERM.
 
-Every world and agent process the launcher starts asks the kernel for SIGTERM when its parent
-dies (PR_SET_PDEATHSIG), so even a SIGKILLed launcher leaves no orphans; the launcher itself
-stops every child on every way out (normal end, error, Ctrl-C).
+Every world and agent process the launcher starts dies with it (:mod:`relayswarm.lifecycle`);
+the launcher itself stops every child on every way out (normal end, error, Ctrl-C).
 
 With :meth:`ProcessGroup.start_spawner`, agents are forked by a pre-loaded spawner process
 (:mod:`relayswarm.spawner`) instead of each starting a fresh interpreter. They are still this
@@ -14,95 +13,19 @@ signals), the part of ``Popen`` the launcher uses.
 from __future__ import annotations
 
 import contextlib
-import ctypes
-import math
 import os
 import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
-if TYPE_CHECKING:
-    from relayswarm.spawner import AgentSpawner
-
-PARENT_ENV = "RELAYSWARM_PARENT_PID"  # the launcher's pid, set on the processes it starts
-LAUNCHED_AT_ENV = "RELAYSWARM_LAUNCHED_AT"  # the launcher's time.time() at launch (the world's)
-_PR_SET_PDEATHSIG = 1
-_launcher_pid: int | None = None  # set by die_with_parent() when our parent is that launcher
-
-
-def die_with_parent() -> None:
-    """Called early in a child: exit (SIGTERM) when the launcher that started us goes away.
-
-    ``RELAYSWARM_PARENT_PID`` is only a claim: it counts when it names this process's parent.
-    Inherited by accident (a shell or a grandchild of a launcher, a container's environment)
-    it names someone else, and is ignored; nothing an environment carries can stop a command.
-    The parent is checked again after asking the kernel: if it changed in between, the launcher
-    died just then, and we go with a message.
-    """
-    global _launcher_pid
-    parent = os.environ.get(PARENT_ENV, "")
-    if not parent.isascii() or not parent.isdigit() or not sys.platform.startswith("linux"):
-        return
-    if os.getppid() != int(parent):  # not started by that launcher: not ours to follow
-        return
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-    except OSError:
-        return
-    if os.getppid() != int(parent):  # the launcher died while we asked
-        print(f"relayswarm: the launcher (pid {parent}) has gone: stopping", file=sys.stderr)
-        os.kill(os.getpid(), signal.SIGTERM)
-        return
-    _launcher_pid = int(parent)
-
-
-def launched_at() -> float | None:
-    """When the launcher that started this process launched the run (``startup_s``), if one did.
-
-    ``RELAYSWARM_LAUNCHED_AT`` counts only in a process whose parent is the launcher that
-    ``RELAYSWARM_PARENT_PID`` names, and only as a finite time not after now; else None.
-    """
-    raw = os.environ.get(LAUNCHED_AT_ENV)
-    if _launcher_pid is None or raw is None:
-        return None
-    try:
-        value = float(raw)
-    except ValueError:
-        return None
-    return value if math.isfinite(value) and value <= time.time() else None
-
-
-def install_signal_handlers(stop: threading.Event) -> None:
-    """SIGINT and SIGTERM set ``stop``, by way of a pipe and a thread.
-
-    A handler that set the Event itself could deadlock: Python runs it between two bytecodes of
-    the main thread, which may hold the Event's lock just then. A world SIGTERMed twice in
-    quick succession hung inside ``Event.set()`` called from the first signal's handler.
-    Writing a byte to a pipe takes no lock, and the relay thread sets the Event.
-    """
-    wake_r, wake_w = os.pipe()
-    os.set_blocking(wake_w, False)
-
-    def relay() -> None:
-        os.read(wake_r, 1)
-        stop.set()
-
-    threading.Thread(target=relay, name="signal-relay", daemon=True).start()
-
-    def handler(signum: int, frame: object) -> None:
-        with contextlib.suppress(BlockingIOError):  # a byte is already waiting: enough
-            os.write(wake_w, b"\0")
-
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
+from relayswarm.lifecycle import PARENT_ENV
+from relayswarm.spawner import AgentSpawner, become_subreaper, stop_being_subreaper
 
 
 class ProcessHandle(Protocol):
@@ -150,8 +73,6 @@ class ProcessGroup:
 
         False (agents stay fresh interpreters) where this process cannot adopt them.
         """
-        from relayswarm.spawner import AgentSpawner, become_subreaper
-
         if self.spawner is None:
             if not become_subreaper():
                 return False
@@ -230,8 +151,6 @@ class ProcessGroup:
         finally:
             self.close_spawner(grace_s)
             if self._subreaper:  # every adopted agent is reaped: adopt nobody else's orphans
-                from relayswarm.spawner import stop_being_subreaper
-
                 stop_being_subreaper()
                 self._subreaper = False
 

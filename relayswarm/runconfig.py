@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from common import scenario as scen
 from common.scenario import Scenario, ScenarioError
 from worldserver.episode import FailSpec, parse_fail
-from worldserver.maps import MapError, MapModel, load_map
+from worldserver.maps import MapError, MapModel, load_map, load_rosmap
 
 
 class UsageError(ValueError):
@@ -78,8 +78,6 @@ def resolve(opts: RunOptions) -> tuple[Scenario, MapModel, list[FailSpec]]:
         if opts.radio is not None:
             sc = scen.with_radio(sc, opts.radio)
         if opts.base is not None or opts.spawn is not None:
-            from worldserver.rosmap import load_rosmap
-
             world_map = load_rosmap(sc.map, opts.base, opts.spawn)
         else:
             world_map = load_map(sc.map)

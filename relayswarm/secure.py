@@ -46,6 +46,7 @@ from typing import Any
 from common import keys
 from common.zenoh_config import ZenohSettings, free_tcp_port
 from relayswarm import certs
+from relayswarm.errors import RunFailed
 
 INGRESS = "ingress"
 EGRESS = "egress"
@@ -282,7 +283,7 @@ def start_router(
     config_path: Path, log: Path, env: dict[str, str] | None = None
 ) -> subprocess.Popen[bytes]:
     """Start the router process (its output in `log`) and return once it accepts links."""
-    from relayswarm.processes import PARENT_ENV
+    from relayswarm.lifecycle import PARENT_ENV
 
     log.parent.mkdir(parents=True, exist_ok=True)
     child_env = (
@@ -370,7 +371,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     import zenoh
 
-    from relayswarm.processes import die_with_parent, install_signal_handlers
+    from relayswarm.lifecycle import die_with_parent, install_signal_handlers
     from relayswarm.router import serve
 
     die_with_parent()
@@ -445,8 +446,6 @@ def prepare(
     try:
         proc = start_router(config_path, log)
     except RuntimeError as err:
-        from relayswarm.launcher import RunFailed
-
         raise RunFailed(str(err)) from None
     group.children.append(Child("router", None, proc, log))
     return SecureRun(endpoint, certs_dir.resolve(), config_path, log, generated)

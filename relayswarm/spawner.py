@@ -3,7 +3,7 @@
 Why: a fresh ``python -m relayswarm agent`` spends ~0.4 s of CPU before its first claim, almost
 all of it importing (numpy, pydantic, typer, the agent modules, compiled from source when
 bytecode caching is off); 100 of them on 2 busy cores took ~50 s to reach tick 0. This process
-(``python -m relayswarm.spawner``, started by the launcher) imports all that once, opens no
+(``python -m relayswarm.spawner_main``, started by the launcher) imports all that once, opens no
 zenoh session and starts no thread of its own, then forks on request: each child is robot K's
 own OS process running the unchanged agent program (``relayswarm.cli.main`` with the
 arguments ``relayswarm agent ...`` would get), which opens its own zenoh session after the fork.
@@ -38,13 +38,17 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NoReturn
 
+from relayswarm.lifecycle import die_with_parent
+
+Entry = Callable[[], object]  # what a forked agent runs: the CLI's main, with sys.argv set
+
 # Written into the spawner's own argv so that a child has room to show the agent's command line.
 TITLE_ROOM = 2048
-PRELOAD = (
-    "relayswarm.cli",
+PRELOAD = (  # beside the CLI, which spawner_main imports
     "relayswarm.processes",
     "agent.drivers.sim",
     "agent.runner",
@@ -98,7 +102,7 @@ def _send(event: dict[str, Any]) -> None:
         os.write(1, (json.dumps(event) + "\n").encode())
 
 
-def _agent(request: dict[str, Any], launcher: int, middle: int) -> NoReturn:
+def _agent(request: dict[str, Any], launcher: int, middle: int, entry: Entry) -> NoReturn:
     """Runs in the forked agent: wait to be adopted, become robot K's agent; never returns.
 
     ``middle`` is the intermediate's pid, passed in: reading our parent's pid here could
@@ -125,10 +129,8 @@ def _agent(request: dict[str, Any], launcher: int, middle: int) -> NoReturn:
             os._exit(1)
         os.environ.update(request.get("env") or {})
         sys.argv = argv
-        from relayswarm.cli import main
-
         try:
-            main()  # die_with_parent() in there now watches the launcher, our parent
+            entry()  # die_with_parent() in there now watches the launcher, our parent
             code = 0
         except SystemExit as done:
             code = done.code if isinstance(done.code, int) else (0 if done.code is None else 1)
@@ -146,7 +148,7 @@ def _agent(request: dict[str, Any], launcher: int, middle: int) -> NoReturn:
         os._exit(code)
 
 
-def _fork_agent(request: dict[str, Any], launcher: int) -> int | None:
+def _fork_agent(request: dict[str, Any], launcher: int, entry: Entry) -> int | None:
     """Fork the agent through an intermediate that exits at once (so the launcher adopts it)."""
     r, w = os.pipe()
     middle = os.fork()
@@ -157,7 +159,7 @@ def _fork_agent(request: dict[str, Any], launcher: int) -> int | None:
             pid = os.fork()
             if pid == 0:
                 os.close(w)
-                _agent(request, launcher, me)
+                _agent(request, launcher, me, entry)
             os.write(w, str(pid).encode())
         finally:
             os._exit(0)
@@ -168,7 +170,7 @@ def _fork_agent(request: dict[str, Any], launcher: int) -> int | None:
     return int(answer) if answer else None
 
 
-def serve() -> int:
+def serve(entry: Entry) -> int:
     """Read requests until stdin closes; fork one agent each; report its pid."""
     launcher = os.getppid()
 
@@ -188,21 +190,20 @@ def serve() -> int:
             line, buffer = buffer.split(b"\n", 1)
             if line.strip():
                 request = json.loads(line)
-                pid = _fork_agent(request, launcher)
+                pid = _fork_agent(request, launcher, entry)
                 _send({"event": "spawned", "robot_id": request.get("robot_id"), "pid": pid})
 
 
-def main() -> int:
-    """``python -m relayswarm.spawner``: die with the launcher, pre-load, serve."""
-    from relayswarm.processes import die_with_parent
-
+def main(entry: Entry) -> int:
+    """The spawner process (``python -m relayswarm.spawner_main``): die with the launcher,
+    pre-load, serve; each forked agent runs ``entry`` (the CLI's main) on its own argv."""
     die_with_parent()
     for module in PRELOAD:
         __import__(module)
     # The agents' garbage collector then leaves the pre-loaded objects alone instead of
     # touching (and so copying) every shared page on its first full collection.
     gc.freeze()
-    return serve()
+    return serve(entry)
 
 
 # ---------------------------------------------------------------- the launcher's side
@@ -267,7 +268,7 @@ class AgentSpawner:
         self.log = log
         with log.open("wb") as fh:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "relayswarm.spawner", " " * TITLE_ROOM],
+                [sys.executable, "-m", "relayswarm.spawner_main", " " * TITLE_ROOM],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 stderr=fh,
@@ -348,7 +349,3 @@ class AgentSpawner:
         self._reader.join(timeout=5.0)
         if self.proc.stdout is not None:
             self.proc.stdout.close()
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -132,7 +132,7 @@ def serve(
     resume: Checkpoint | None = None,
 ) -> int:
     """Run the world (from `resume` if given) and write result.json; the exit status."""
-    from relayswarm.processes import launched_at as launcher_time
+    from relayswarm.lifecycle import launched_at as launcher_time
 
     launched_at = launcher_time() or _process_start()
     started = time.monotonic()

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from relayswarm.processes import PARENT_ENV
+from relayswarm.lifecycle import PARENT_ENV
 from tests.conftest import CLI, kill_tree
 
 SUBNET = "10.231.7"  # private, and only on the bridge inside the tests' own namespaces

@@ -589,7 +589,7 @@ def test_an_agent_without_observations_stops_and_then_carries_on(fake_world: Fak
 
 _HOLDS_THE_LOCK = """
 import sys, threading, time
-from relayswarm.processes import install_signal_handlers
+from relayswarm.lifecycle import install_signal_handlers
 stop = threading.Event()
 install_signal_handlers(stop)
 with stop._cond:  # what Event.set() and wait() hold for a moment: here for a whole second

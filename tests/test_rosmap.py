@@ -10,8 +10,8 @@ import shapely
 from PIL import Image
 
 from tests.conftest import read_result, relayswarm
-from worldserver.maps import MapError, load_map
-from worldserver.rosmap import load_rosmap, to_geojson
+from worldserver.maps import MapError, load_map, load_rosmap
+from worldserver.rosmap import to_geojson
 
 FREE, OCCUPIED, UNKNOWN = 254, 0, 205  # what map_saver writes
 

@@ -28,6 +28,9 @@ from typing import NoReturn, cast
 import numpy as np
 import shapely
 
+from worldserver.maperror import MapError
+from worldserver.rosmap import is_rosmap, to_geojson
+
 BUILTIN_MAPS = ("open", "office", "corridor", "twocorridor", "lshape")
 DEFAULT_WALL_THICKNESS_M = 0.15
 
@@ -40,10 +43,6 @@ GEOMETRY_TYPES: dict[str, tuple[str, ...]] = {
     "spawn": ("Polygon", "Point"),
 }
 _KNOWN_KINDS = ", ".join(GEOMETRY_TYPES)
-
-
-class MapError(ValueError):
-    """A map that cannot be used; the message names the file/source and the feature at fault."""
 
 
 @dataclass(frozen=True)
@@ -97,9 +96,7 @@ def load_map(name_or_path: str | os.PathLike[str]) -> MapModel:
 
     A ``.yaml``/``.yml`` path is a ROS map_server map (:mod:`worldserver.rosmap`).
     """
-    if str(name_or_path).lower().endswith((".yaml", ".yml")):
-        from worldserver.rosmap import load_rosmap
-
+    if is_rosmap(name_or_path):
         return load_rosmap(name_or_path)
     if isinstance(name_or_path, str) and name_or_path in BUILTIN_MAPS:
         source = f"built-in map {name_or_path!r}"
@@ -404,3 +401,13 @@ __all__ = [
     "load_map",
     "parse_map",
 ]
+
+
+def load_rosmap(
+    yaml_path: str | Path, base: str | None = None, spawn: str | None = None
+) -> MapModel:
+    """A map_server map (:mod:`worldserver.rosmap`) as the map model, checked like GeoJSON."""
+    path = Path(yaml_path)
+    if not is_rosmap(path):
+        raise MapError(f"--base/--spawn go with a map_server YAML map, not {path}")
+    return parse_map(to_geojson(path, base, spawn), str(path))

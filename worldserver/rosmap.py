@@ -29,7 +29,7 @@ import numpy as np
 import shapely
 from shapely import affinity
 
-from worldserver.maps import MapError, MapModel, parse_map
+from worldserver.maperror import MapError
 
 SUFFIXES = (".yaml", ".yml")
 MAX_CELLS = 25_000_000
@@ -249,13 +249,3 @@ def to_geojson(
         }
     )
     return {"type": "FeatureCollection", "name": name, "features": features}
-
-
-def load_rosmap(
-    yaml_path: str | Path, base: str | None = None, spawn: str | None = None
-) -> MapModel:
-    """A map_server map as the world's map model (checked like a GeoJSON map)."""
-    path = Path(yaml_path)
-    if not is_rosmap(path):
-        raise MapError(f"--base/--spawn go with a map_server YAML map, not {path}")
-    return parse_map(to_geojson(path, base, spawn), str(path))
