@@ -157,7 +157,7 @@ def _usage(message: str) -> typer.Exit:
 
 
 def _stop_event() -> threading.Event:
-    from relayswarm.processes import install_signal_handlers
+    from relayswarm.lifecycle import install_signal_handlers
 
     stop = threading.Event()
     install_signal_handlers(stop)
@@ -251,10 +251,12 @@ def run(
             from relayswarm.secure import check_run_options
 
             check_run_options(transport.value, listen or (), connect or (), certs, sc.robots)
+        from relayswarm.worldproc import check_fit, prepare_out
+
+        check_fit(sc, world_map, failures)  # before any process starts, on either transport
+        out_dir = prepare_out(out or _default_out(scenario, sc.seed))
     except (UsageError, ValueError) as err:
         raise _usage(str(err)) from None
-    out_dir = out or _default_out(scenario, sc.seed)
-    out_dir.mkdir(parents=True, exist_ok=True)
     from relayswarm.report import print_summary
 
     watch = None
@@ -271,7 +273,8 @@ def run(
     if transport is Transport.inproc:
         result = _run_inproc(sc, world_map, failures, out_dir, watch)
     else:
-        from relayswarm.launcher import RunFailed, run_zenoh
+        from relayswarm.errors import RunFailed
+        from relayswarm.launcher import run_zenoh
 
         signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
         try:
@@ -288,7 +291,7 @@ def run(
             )
         except RunFailed as err:
             typer.echo(f"error: {err}", err=True)
-            raise typer.Exit(1) from None
+            raise typer.Exit(err.status) from None
         except KeyboardInterrupt:
             typer.echo("interrupted: every child process was stopped", err=True)
             raise typer.Exit(130) from None
@@ -384,7 +387,10 @@ def world(
     wait_timeout: Annotated[float, typer.Option(help="seconds to wait for the robots")] = 120.0,
     out: Annotated[
         Path | None,
-        typer.Option(help="where result.json, final.png and checkpoint.json go (runs/world)"),
+        typer.Option(
+            help="where result.json, final.png and checkpoint.json go (default: a new folder "
+            "under ./runs/)"
+        ),
     ] = None,
     checkpoint_every: Annotated[
         float,
@@ -406,7 +412,7 @@ def world(
     spawn: SpawnOpt = None,
 ) -> None:
     """Only the world server, for multi-host runs: robots join with `relayswarm agent`."""
-    from relayswarm.processes import die_with_parent
+    from relayswarm.lifecycle import die_with_parent
     from relayswarm.runconfig import UsageError, resolve
 
     die_with_parent()
@@ -478,12 +484,15 @@ def world(
         run_id = keys.check_run_id(
             run_id or (checkpoint.run_id if checkpoint is not None else "default")
         )
+        from relayswarm.worldproc import check_fit, prepare_out
+
+        check_fit(sc, world_map, failures)
+        out_dir = prepare_out(out or resume or _default_out(f"world-{sc.name}", sc.seed))
     except (UsageError, ValueError) as err:
         raise _usage(str(err)) from None
     from relayswarm.worldproc import serve
 
     stop = _stop_event()
-    out_dir = out or resume or Path("runs/world")
     code = serve(
         sc,
         world_map,
@@ -533,7 +542,7 @@ def agent(
     ] = None,
 ) -> None:
     """One robot: the agent program with the simulator driver, or a hardware one (--driver)."""
-    from relayswarm.processes import die_with_parent
+    from relayswarm.lifecycle import die_with_parent
 
     die_with_parent()
     if driver != "sim":
@@ -583,6 +592,9 @@ def agent(
         f"{stats.rejected} rejected, "
         f"{driver.world_losses} world losses, {driver.reclaims} claims again"
     )
+    from agent.drivers.sim import end_status
+
+    raise typer.Exit(end_status(driver.ended))
 
 
 def _agent_hardware(name: str, config: Path | None) -> None:
@@ -683,7 +695,7 @@ def router(
 ) -> None:
     """A zenoh router, for machines without zenohd: worlds and agents connect to it."""
     from common.zenoh_config import ZenohSettings
-    from relayswarm.processes import die_with_parent
+    from relayswarm.lifecycle import die_with_parent
     from relayswarm.router import serve
 
     die_with_parent()
@@ -832,20 +844,29 @@ def _experiment_command(suite: str, default_runs: int) -> None:
                         markup=False,
                     )
 
-            run_experiment(
-                runs,
-                jobs,
-                transport.value,
-                out_dir,
-                max_time,
-                conditions,
-                progress=tick,
-                resume=resume,
-                tabulate=SUITES[suite],
-                radio=radio,
-            )
+            def wall() -> str:  # what the suite cost, printed at its end even when runs failed
+                took, n = time.monotonic() - start, runs * len(conditions)
+                return f"{label}: {n} runs, {jobs} jobs, wall time {took:,.1f} s"
+
+            try:
+                run_experiment(
+                    runs,
+                    jobs,
+                    transport.value,
+                    out_dir,
+                    max_time,
+                    conditions,
+                    progress=tick,
+                    resume=resume,
+                    tabulate=SUITES[suite],
+                    radio=radio,
+                )
+            except BaseException:
+                typer.echo(wall(), err=True)
+                raise
         typer.echo((out_dir / "results.md").read_text())
         typer.echo(f"wrote {out_dir}/results.json, results.md and figures")
+        typer.echo(wall())
 
     command.__doc__ = SUITE_HELP[suite]
     experiment_app.command(suite)(command)

@@ -30,11 +30,14 @@ from common import keys
 from common.messages import WireError, WorldState, decode
 from common.scenario import Scenario
 from common.zenoh_config import ZenohSettings, free_tcp_port
+from relayswarm.errors import RunFailed
+from relayswarm.lifecycle import LAUNCHED_AT_ENV
 from relayswarm.processes import ProcessGroup
 from relayswarm.report import status_line
 from relayswarm.runconfig import RunOptions
+from relayswarm.spawner import SpawnerFailed
 
-LAUNCHED_AT_ENV = "RELAYSWARM_LAUNCHED_AT"
+__all__ = ["SPAWNER_ENV", "run_zenoh"]
 SPAWNER_ENV = "RELAYSWARM_SPAWNER"  # "0": one fresh interpreter per agent, no spawner
 
 
@@ -43,8 +46,11 @@ def use_spawner() -> bool:
     return os.environ.get(SPAWNER_ENV, "1") != "0" and sys.platform.startswith("linux")
 
 
-class RunFailed(RuntimeError):
-    """A child process failed: the message says which and quotes its log."""
+def _world_exited(world_proc: Any, world_log: Path) -> RunFailed:
+    code = world_proc.returncode
+    return RunFailed(
+        f"the world server exited with status {code}:\n{_tail(world_log)}", 2 if code == 2 else 1
+    )
 
 
 def _tail(path: Path, lines: int = 15) -> str:
@@ -63,9 +69,7 @@ def _open_client(
     deadline = time.monotonic() + timeout_s
     while True:
         if world_proc.poll() is not None:
-            raise RunFailed(
-                f"the world server exited with status {world_proc.returncode}:\n{_tail(world_log)}"
-            )
+            raise _world_exited(world_proc, world_log)
         try:
             return zenoh.open(settings.to_config())
         except zenoh.ZError:
@@ -82,9 +86,7 @@ def _wait_world_token(
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if world_proc.poll() is not None:
-            raise RunFailed(
-                f"the world server exited with status {world_proc.returncode}:\n{_tail(world_log)}"
-            )
+            raise _world_exited(world_proc, world_log)
         if any(
             r.ok is not None
             for r in session.liveliness().get(keys.world_alive(run_id), timeout=1.0)
@@ -156,8 +158,6 @@ def run_zenoh(
             from relayswarm.viewing.feed import ZenohFeed
 
             feed = ZenohFeed(session, run_id, watch)
-        from relayswarm.spawner import SpawnerFailed
-
         jobs = [
             (rid, ["agent", "--run-id", run_id, *agent_net, "--robot-id", str(rid)])
             for rid in range(1, scenario.robots + 1)
@@ -171,15 +171,16 @@ def run_zenoh(
         sub = session.declare_subscriber(
             keys.world_state(run_id), lambda s: states.put(s.payload.to_bytes())
         )
-        _follow(world, group, states, scenario, console)
+        from relayswarm.runconfig import parse_fail
+
+        failed = frozenset(parse_fail(f, scenario.robots).robot_id for f in opts.fail)
+        _follow(world, group, states, scenario, console, failed)
         sub.undeclare()
         if feed is not None:
             feed.close(wait_finished_s=5.0 if world.proc.returncode == 0 else 0.0)
             feed = None
         if world.proc.returncode != 0:
-            raise RunFailed(
-                f"the world server exited with status {world.proc.returncode}:\n{_tail(world.log)}"
-            )
+            raise _world_exited(world.proc, world.log)
         result_path = out_dir / "result.json"
         result = json.loads(result_path.read_text())
         result["processes"] = group.records()
@@ -203,10 +204,16 @@ def _follow(
     states: queue.SimpleQueue[bytes],
     sc: Scenario,
     console: Console,
+    failed: frozenset[int] = frozenset(),
 ) -> None:
-    """Show progress until the world process exits; note agents that die on their own."""
+    """Show progress until the world process exits; note agents that die on their own.
+
+    A robot in ``failed`` (a ``--fail``) that the world reports dead is hardware gone: the
+    world has told its agent to exit, and its process, our own child, is SIGKILLed here too
+    by the pid we hold (never a pid from the wire).
+    """
     reported_dead: set[int] = set()
-    started = False
+    started = ended = False  # ended: the world said the run finished; agents now end with it
     interactive = console.is_terminal
     columns = (
         TextColumn("[bold]{task.description}"),
@@ -237,6 +244,11 @@ def _follow(
                     last_print = time.monotonic()
             if state is not None:
                 started = True
+                ended = ended or state.finished
+                dead = {r.id for r in state.robots if not r.alive} & failed
+                for c in group.children:
+                    if c.role == "agent" and c.robot_id in dead and c.proc.poll() is None:
+                        c.proc.kill()
             for c in group.children:
                 if c.role == "agent" and c.proc.poll() is not None and not started:
                     raise RunFailed(
@@ -249,7 +261,8 @@ def _follow(
                     and c.robot_id not in reported_dead
                 ):
                     reported_dead.add(c.robot_id or 0)
-                    console.print(
-                        f"robot {c.robot_id}'s process exited (status {c.proc.returncode})"
-                    )
+                    if not (ended and c.proc.returncode == 0):
+                        console.print(
+                            f"robot {c.robot_id}'s process exited (status {c.proc.returncode})"
+                        )
     sys.stderr.flush()

@@ -1,8 +1,7 @@
 """Child processes that never outlive their parent, and stop cleanly on SIGINT/SIGTERM.
 
-Every world and agent process the launcher starts asks the kernel for SIGTERM when its parent
-dies (PR_SET_PDEATHSIG), so even a SIGKILLed launcher leaves no orphans; the launcher itself
-stops every child on every way out (normal end, error, Ctrl-C).
+Every world and agent process the launcher starts dies with it (:mod:`relayswarm.lifecycle`);
+the launcher itself stops every child on every way out (normal end, error, Ctrl-C).
 
 With :meth:`ProcessGroup.start_spawner`, agents are forked by a pre-loaded spawner process
 (:mod:`relayswarm.spawner`) instead of each starting a fresh interpreter. They are still this
@@ -14,62 +13,19 @@ signals), the part of ``Popen`` the launcher uses.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import os
 import signal
+import socket
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
-if TYPE_CHECKING:
-    from relayswarm.spawner import AgentSpawner
-
-PARENT_ENV = "RELAYSWARM_PARENT_PID"
-_PR_SET_PDEATHSIG = 1
-
-
-def die_with_parent() -> None:
-    """Called early in a child: exit (SIGTERM) when the launcher that started us goes away."""
-    parent = os.environ.get(PARENT_ENV)
-    if not parent or not sys.platform.startswith("linux"):
-        return
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-    except OSError:
-        return
-    if str(os.getppid()) != parent:  # the parent died before we asked
-        os.kill(os.getpid(), signal.SIGTERM)
-
-
-def install_signal_handlers(stop: threading.Event) -> None:
-    """SIGINT and SIGTERM set ``stop``, by way of a pipe and a thread.
-
-    A handler that set the Event itself could deadlock: Python runs it between two bytecodes of
-    the main thread, which may hold the Event's lock just then. A world SIGTERMed twice in
-    quick succession hung inside ``Event.set()`` called from the first signal's handler.
-    Writing a byte to a pipe takes no lock, and the relay thread sets the Event.
-    """
-    wake_r, wake_w = os.pipe()
-    os.set_blocking(wake_w, False)
-
-    def relay() -> None:
-        os.read(wake_r, 1)
-        stop.set()
-
-    threading.Thread(target=relay, name="signal-relay", daemon=True).start()
-
-    def handler(signum: int, frame: object) -> None:
-        with contextlib.suppress(BlockingIOError):  # a byte is already waiting: enough
-            os.write(wake_w, b"\0")
-
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
+from relayswarm.lifecycle import PARENT_ENV
+from relayswarm.spawner import AgentSpawner, become_subreaper, stop_being_subreaper
 
 
 class ProcessHandle(Protocol):
@@ -117,8 +73,6 @@ class ProcessGroup:
 
         False (agents stay fresh interpreters) where this process cannot adopt them.
         """
-        from relayswarm.spawner import AgentSpawner, become_subreaper
-
         if self.spawner is None:
             if not become_subreaper():
                 return False
@@ -197,10 +151,13 @@ class ProcessGroup:
         finally:
             self.close_spawner(grace_s)
             if self._subreaper:  # every adopted agent is reaped: adopt nobody else's orphans
-                from relayswarm.spawner import stop_being_subreaper
-
                 stop_being_subreaper()
                 self._subreaper = False
 
     def records(self) -> list[dict[str, object]]:
-        return [{"role": c.role, "robot_id": c.robot_id, "pid": c.pid} for c in self.children]
+        """result.json's ``processes``: every child, its pid beside this host's name."""
+        host = socket.gethostname()
+        return [
+            {"role": c.role, "robot_id": c.robot_id, "pid": c.pid, "host": host}
+            for c in self.children
+        ]
