@@ -78,3 +78,13 @@ def test_lockstep_runs_both_transports_and_measures_memory(tmp_path: Path) -> No
         positive(figures, key)
     assert figures["zenoh_3_processes"] == 4  # the world and one process per robot
     assert "inproc / zenoh ticks per s, N=3" in r.stdout
+
+
+def test_inproc_writes_ticks_per_second_and_the_parts(tmp_path: Path) -> None:
+    out = tmp_path / "inproc.json"
+    r = bench("inproc.py", "--ticks", "5", "--warmup", "2", "--codec", "--json", str(out))
+    figures = json.loads(out.read_text())
+    assert figures["robots"] == 20 and figures["scenario"] == "office" and figures["codec"]
+    for key in ("ticks_per_s", "world_ms_per_tick", "robots_ms_per_tick", "codec_ms_per_tick"):
+        positive(figures, key)
+    assert "robots" in r.stdout and "codec" in r.stdout
