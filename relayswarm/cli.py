@@ -86,6 +86,14 @@ ExplorationOpt = Annotated[
 FailOpt = Annotated[
     list[str] | None, typer.Option("--fail", help="K@T: SIGKILL robot K's process at sim time T")
 ]
+RadioOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--radio",
+        help="the channel preset: kind (the scenario's own, default), measured-office, "
+        "itu-office (relayswarm/radios/NAME.toml)",
+    ),
+]
 RunIdOpt = Annotated[str | None, typer.Option("--run-id", help="the <run> part of every key")]
 ListenOpt = Annotated[
     list[str] | None,
@@ -104,6 +112,34 @@ CertsOpt = Annotated[
         help="secure mode: a directory from `relayswarm certs`; connect over mutual TLS "
         "to the secure router with this party's certificate",
     ),
+]
+BaseOpt = Annotated[
+    str | None, typer.Option("--base", help="a map_server map's ground station X,Y (metres)")
+]
+SpawnOpt = Annotated[
+    str | None, typer.Option("--spawn", help="a map_server map's spawn disc X,Y,R (metres)")
+]
+RecordOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--record", help="write an MCAP recording of the run (FILE.mcap; alone: DIR/run.mcap)"
+    ),
+]
+RecordFieldOpt = Annotated[
+    bool,
+    typer.Option(
+        "--record-field",
+        help="with --record/--live: the RSSI heat map as a Grid on /field every 30 simulated s",
+    ),
+]
+LiveOpt = Annotated[
+    bool, typer.Option("--live", help="serve a Foxglove WebSocket live view of the run")
+]
+LivePortOpt = Annotated[
+    int, typer.Option("--live-port", min=0, max=65535, help="the live view's port")
+]
+LiveHostOpt = Annotated[
+    str, typer.Option("--live-host", help="the live view's address (0.0.0.0: every interface)")
 ]
 
 
@@ -159,6 +195,7 @@ def run(
     listen: ListenOpt = None,
     connect: ConnectOpt = None,
     fail: FailOpt = None,
+    radio: RadioOpt = None,
     out: Annotated[
         Path | None, typer.Option(help="output folder (default: a new folder under ./runs/)")
     ] = None,
@@ -172,6 +209,13 @@ def run(
             "--certs", help="with --secure: certificates to use (default: new ones in OUT/certs)"
         ),
     ] = None,
+    base: BaseOpt = None,
+    spawn: SpawnOpt = None,
+    record: RecordOpt = None,
+    record_field: RecordFieldOpt = False,
+    live: LiveOpt = False,
+    live_port: LivePortOpt = 8765,
+    live_host: LiveHostOpt = "127.0.0.1",
 ) -> None:
     """Deploy a swarm: a world server and one OS process per robot -> result.json, final.png."""
     from relayswarm.runconfig import UsageError, resolve
@@ -189,6 +233,9 @@ def run(
         closest_rule=closest_rule,
         exploration=exploration,
         fail=fail,
+        radio=radio,
+        base=base,
+        spawn=spawn,
     )
     try:
         sc, world_map, failures = resolve(opts)
@@ -204,14 +251,27 @@ def run(
             from relayswarm.secure import check_run_options
 
             check_run_options(transport.value, listen or (), connect or (), certs, sc.robots)
+        from relayswarm.worldproc import check_fit, prepare_out
+
+        check_fit(sc, world_map, failures)  # before any process starts, on either transport
+        out_dir = prepare_out(out or _default_out(scenario, sc.seed))
     except (UsageError, ValueError) as err:
         raise _usage(str(err)) from None
-    out_dir = out or _default_out(scenario, sc.seed)
-    out_dir.mkdir(parents=True, exist_ok=True)
     from relayswarm.report import print_summary
 
+    watch = None
+    if record_field and record is None and not live:
+        raise _usage("--record-field goes with --record or --live")
+    if record is not None or live:
+        from relayswarm.viewing.commands import open_watch
+
+        field = (sc, world_map) if record_field else None
+        try:
+            watch = open_watch(record, out_dir, live, live_host, live_port, field)
+        except ValueError as err:
+            raise _usage(str(err)) from None
     if transport is Transport.inproc:
-        result = _run_inproc(sc, world_map, failures, out_dir)
+        result = _run_inproc(sc, world_map, failures, out_dir, watch)
     else:
         from relayswarm.launcher import RunFailed, run_zenoh
 
@@ -226,17 +286,20 @@ def run(
                 tuple(connect or ()),
                 secure=secure,
                 certs_dir=certs,
+                watch=watch,
             )
         except RunFailed as err:
             typer.echo(f"error: {err}", err=True)
-            raise typer.Exit(1) from None
+            raise typer.Exit(err.status) from None
         except KeyboardInterrupt:
             typer.echo("interrupted: every child process was stopped", err=True)
             raise typer.Exit(130) from None
     print_summary(result, out_dir)
+    if watch is not None and watch.record is not None:
+        typer.echo(f"recording: {watch.record}")
 
 
-def _run_inproc(sc, world_map, failures, out_dir: Path) -> dict:
+def _run_inproc(sc, world_map, failures, out_dir: Path, watch=None) -> dict:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -270,7 +333,16 @@ def _run_inproc(sc, world_map, failures, out_dir: Path) -> dict:
                     status=status_line(s.t, s.coverage_m2, s.connected_fraction),
                 )
 
-        wall = run_inproc(episode, show)
+        feed = None
+        if watch is not None:
+            from relayswarm.viewing.feed import InprocFeed
+
+            feed = InprocFeed(watch, episode)
+        try:
+            wall = run_inproc(episode, show, observer=feed)
+        finally:
+            if feed is not None:
+                feed.close(episode)
     return finish(
         episode,
         out_dir,
@@ -297,6 +369,7 @@ def world(
     closest_rule: RuleOpt = None,
     exploration: ExplorationOpt = None,
     fail: FailOpt = None,
+    radio: RadioOpt = None,
     run_id: Annotated[
         str | None, typer.Option("--run-id", help="default: 'default', or the checkpoint's")
     ] = None,
@@ -313,7 +386,10 @@ def world(
     wait_timeout: Annotated[float, typer.Option(help="seconds to wait for the robots")] = 120.0,
     out: Annotated[
         Path | None,
-        typer.Option(help="where result.json, final.png and checkpoint.json go (runs/world)"),
+        typer.Option(
+            help="where result.json, final.png and checkpoint.json go (default: a new folder "
+            "under ./runs/)"
+        ),
     ] = None,
     checkpoint_every: Annotated[
         float,
@@ -331,6 +407,8 @@ def world(
             "pending --fail from it; --out defaults to DIR)",
         ),
     ] = None,
+    base: BaseOpt = None,
+    spawn: SpawnOpt = None,
 ) -> None:
     """Only the world server, for multi-host runs: robots join with `relayswarm agent`."""
     from relayswarm.processes import die_with_parent
@@ -350,6 +428,9 @@ def world(
         "--closest-rule": closest_rule,
         "--exploration": exploration,
         "--fail": fail or None,
+        "--radio": radio,
+        "--base": base,
+        "--spawn": spawn,
     }
     opts = _options(
         scenario=scenario or "office",
@@ -364,6 +445,9 @@ def world(
         closest_rule=closest_rule,
         exploration=exploration,
         fail=fail,
+        radio=radio,
+        base=base,
+        spawn=spawn,
     )
     try:
         checkpoint = None
@@ -399,12 +483,15 @@ def world(
         run_id = keys.check_run_id(
             run_id or (checkpoint.run_id if checkpoint is not None else "default")
         )
+        from relayswarm.worldproc import check_fit, prepare_out
+
+        check_fit(sc, world_map, failures)
+        out_dir = prepare_out(out or resume or _default_out(f"world-{sc.name}", sc.seed))
     except (UsageError, ValueError) as err:
         raise _usage(str(err)) from None
     from relayswarm.worldproc import serve
 
     stop = _stop_event()
-    out_dir = out or resume or Path("runs/world")
     code = serve(
         sc,
         world_map,
@@ -504,6 +591,9 @@ def agent(
         f"{stats.rejected} rejected, "
         f"{driver.world_losses} world losses, {driver.reclaims} claims again"
     )
+    from agent.drivers.sim import end_status
+
+    raise typer.Exit(end_status(driver.ended))
 
 
 def _agent_hardware(name: str, config: Path | None) -> None:
@@ -530,6 +620,58 @@ def _agent_hardware(name: str, config: Path | None) -> None:
         f"agent done ({name}): {stats.steps} steps, {stats.stale_stops} stale stops, "
         f"{stats.rejected} rejected" + (f"; {extra}" if extra is not None else "")
     )
+
+
+@app.command()
+def view(
+    connect: Annotated[
+        list[str], typer.Option("--connect", help="a zenoh endpoint of the run, e.g. the world's")
+    ],
+    run_id: Annotated[str, typer.Option("--run-id", help="the run to watch")],
+    live_port: Annotated[
+        int | None,
+        typer.Option(
+            "--live-port", min=0, max=65535, help="serve the live view here (default 8765)"
+        ),
+    ] = None,
+    live_host: LiveHostOpt = "127.0.0.1",
+    record: Annotated[
+        Path | None, typer.Option("--record", help="write an MCAP recording (FILE.mcap)")
+    ] = None,
+    zenoh_config: ZenohConfigOpt = None,
+) -> None:
+    """Watch a running world over zenoh, read-only: a live Foxglove view and/or a recording."""
+    from relayswarm.viewing.commands import view as run_view
+
+    try:
+        code = run_view(
+            tuple(connect), run_id, live_port, live_host, record, zenoh_config, _stop_event()
+        )
+    except ValueError as err:
+        raise _usage(str(err)) from None
+    raise typer.Exit(code)
+
+
+@app.command()
+def replay(
+    recording: Annotated[Path, typer.Argument(help="an MCAP file from --record or view")],
+    out: Annotated[Path, typer.Option("--out", help="ANIM.gif or ANIM.mp4 (mp4 needs ffmpeg)")],
+    speed: Annotated[
+        float, typer.Option(min=1e-3, help="simulated seconds per second of animation")
+    ] = 100.0,
+    from_t: Annotated[float | None, typer.Option("--from", min=0.0, help="start, sim s")] = None,
+    to_t: Annotated[float | None, typer.Option("--to", min=0.0, help="end, sim s")] = None,
+    fps: Annotated[int, typer.Option(min=1, max=60, help="frames per second")] = 10,
+    width: Annotated[float, typer.Option(min=2.0, max=30.0, help="inches at 100 dpi")] = 8.0,
+) -> None:
+    """An animation of a recorded deployment (walls, robots, links, time and coverage)."""
+    from relayswarm.viewing.replay import ReplayError, render
+
+    try:
+        frames = render(recording, out, speed, from_t, to_t, fps, width)
+    except ReplayError as err:
+        raise _usage(str(err)) from None
+    typer.echo(f"wrote {out} ({frames} frames at {fps} fps)")
 
 
 @app.command()
@@ -634,6 +776,8 @@ SUITE_HELP = {
     "buildings": "20 robots with BS2 on corridor, twocorridor and lshape (office settings).",
     "beyond": "The office and the buildings: the paper's exploration vs controller.exploration "
     "= tether.",
+    "radio": "The office with BS1 and BS2 (oracle bearings) in the kind and measured-office "
+    "channels (issue 12); --radio puts every condition in one preset.",
 }
 
 
@@ -665,6 +809,7 @@ def _experiment_command(suite: str, default_runs: int) -> None:
                 help="reuse the finished runs in --out; tabulate every condition found there",
             ),
         ] = False,
+        radio: RadioOpt = None,
     ) -> None:
         from rich.console import Console
         from rich.progress import Progress
@@ -673,6 +818,10 @@ def _experiment_command(suite: str, default_runs: int) -> None:
 
         try:
             conditions = select(SUITES[suite], only or ())
+            if radio is not None:
+                from common.scenario import radio_preset
+
+                radio_preset(radio)  # an unknown name: one line listing the known ones
         except ValueError as err:
             raise _usage(str(err)) from None
         label = "experiment" if suite == "paper" else f"experiment-{suite}"
@@ -709,6 +858,7 @@ def _experiment_command(suite: str, default_runs: int) -> None:
                     progress=tick,
                     resume=resume,
                     tabulate=SUITES[suite],
+                    radio=radio,
                 )
             except BaseException:
                 typer.echo(wall(), err=True)
@@ -721,11 +871,20 @@ def _experiment_command(suite: str, default_runs: int) -> None:
     experiment_app.command(suite)(command)
 
 
-for _suite, _runs in (("paper", 10), ("ablations", 3), ("buildings", 3), ("beyond", 3)):
+for _suite, _runs in (
+    ("paper", 10),
+    ("ablations", 3),
+    ("buildings", 3),
+    ("beyond", 3),
+    ("radio", 10),
+):
     _experiment_command(_suite, _runs)
 
 
 def main() -> None:
+    from relayswarm.viewing.commands import optional_record_value
+
+    sys.argv[1:] = optional_record_value(sys.argv[1:])
     try:
         code = app(standalone_mode=False)  # returns a typer.Exit's code instead of raising it
     except UsageError as err:  # typer vendors click; its UsageError is the base of BadParameter

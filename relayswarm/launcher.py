@@ -30,11 +30,11 @@ from common import keys
 from common.messages import WireError, WorldState, decode
 from common.scenario import Scenario
 from common.zenoh_config import ZenohSettings, free_tcp_port
-from relayswarm.processes import ProcessGroup
+from relayswarm.processes import LAUNCHED_AT_ENV, ProcessGroup
 from relayswarm.report import status_line
 from relayswarm.runconfig import RunOptions
 
-LAUNCHED_AT_ENV = "RELAYSWARM_LAUNCHED_AT"
+__all__ = ["LAUNCHED_AT_ENV", "SPAWNER_ENV", "RunFailed", "run_zenoh"]
 SPAWNER_ENV = "RELAYSWARM_SPAWNER"  # "0": one fresh interpreter per agent, no spawner
 
 
@@ -44,7 +44,22 @@ def use_spawner() -> bool:
 
 
 class RunFailed(RuntimeError):
-    """A child process failed: the message says which and quotes its log."""
+    """A child process failed: the message says which and quotes its log.
+
+    ``status``: the exit status the command gives, 2 when the world refused its input (it exits
+    2 on bad input too), else 1 (an internal failure).
+    """
+
+    def __init__(self, message: str, status: int = 1) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+def _world_exited(world_proc: Any, world_log: Path) -> RunFailed:
+    code = world_proc.returncode
+    return RunFailed(
+        f"the world server exited with status {code}:\n{_tail(world_log)}", 2 if code == 2 else 1
+    )
 
 
 def _tail(path: Path, lines: int = 15) -> str:
@@ -63,9 +78,7 @@ def _open_client(
     deadline = time.monotonic() + timeout_s
     while True:
         if world_proc.poll() is not None:
-            raise RunFailed(
-                f"the world server exited with status {world_proc.returncode}:\n{_tail(world_log)}"
-            )
+            raise _world_exited(world_proc, world_log)
         try:
             return zenoh.open(settings.to_config())
         except zenoh.ZError:
@@ -82,9 +95,7 @@ def _wait_world_token(
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if world_proc.poll() is not None:
-            raise RunFailed(
-                f"the world server exited with status {world_proc.returncode}:\n{_tail(world_log)}"
-            )
+            raise _world_exited(world_proc, world_log)
         if any(
             r.ok is not None
             for r in session.liveliness().get(keys.world_alive(run_id), timeout=1.0)
@@ -106,14 +117,20 @@ def run_zenoh(
     console: Console | None = None,
     secure: bool = False,
     certs_dir: Path | None = None,
+    watch: Any = None,
 ) -> dict[str, Any]:
-    """The whole run; `secure`: every session a mutual-TLS client of an ACL router instead."""
+    """The whole run; `secure`: every session a mutual-TLS client of an ACL router instead.
+
+    `watch`: a relayswarm.viewing Watch (``--record``/``--live``) fed from this observer's
+    session with what the world and the robots publish.
+    """
     import json
 
     console = console or Console(stderr=True)
     world_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     group = ProcessGroup(out_dir / "logs")
     session = None
+    feed = None
     launched_at = time.time()
     try:
         world_net = ["--listen", world_ep]
@@ -146,6 +163,10 @@ def run_zenoh(
             group.start_spawner()  # loads while the world starts
         session = _open_client(observer, world.proc, world.log)
         _wait_world_token(session, run_id, world.proc, world.log)
+        if watch is not None:
+            from relayswarm.viewing.feed import ZenohFeed
+
+            feed = ZenohFeed(session, run_id, watch)
         from relayswarm.spawner import SpawnerFailed
 
         jobs = [
@@ -161,12 +182,16 @@ def run_zenoh(
         sub = session.declare_subscriber(
             keys.world_state(run_id), lambda s: states.put(s.payload.to_bytes())
         )
-        _follow(world, group, states, scenario, console)
+        from relayswarm.runconfig import parse_fail
+
+        failed = frozenset(parse_fail(f, scenario.robots).robot_id for f in opts.fail)
+        _follow(world, group, states, scenario, console, failed)
         sub.undeclare()
+        if feed is not None:
+            feed.close(wait_finished_s=5.0 if world.proc.returncode == 0 else 0.0)
+            feed = None
         if world.proc.returncode != 0:
-            raise RunFailed(
-                f"the world server exited with status {world.proc.returncode}:\n{_tail(world.log)}"
-            )
+            raise _world_exited(world.proc, world.log)
         result_path = out_dir / "result.json"
         result = json.loads(result_path.read_text())
         result["processes"] = group.records()
@@ -177,6 +202,8 @@ def run_zenoh(
         write_result(out_dir, result)
         return result
     finally:
+        if feed is not None:
+            feed.close()
         if session is not None:
             session.close()
         group.stop_all()
@@ -188,10 +215,16 @@ def _follow(
     states: queue.SimpleQueue[bytes],
     sc: Scenario,
     console: Console,
+    failed: frozenset[int] = frozenset(),
 ) -> None:
-    """Show progress until the world process exits; note agents that die on their own."""
+    """Show progress until the world process exits; note agents that die on their own.
+
+    A robot in ``failed`` (a ``--fail``) that the world reports dead is hardware gone: the
+    world has told its agent to exit, and its process, our own child, is SIGKILLed here too
+    by the pid we hold (never a pid from the wire).
+    """
     reported_dead: set[int] = set()
-    started = False
+    started = ended = False  # ended: the world said the run finished; agents now end with it
     interactive = console.is_terminal
     columns = (
         TextColumn("[bold]{task.description}"),
@@ -222,6 +255,11 @@ def _follow(
                     last_print = time.monotonic()
             if state is not None:
                 started = True
+                ended = ended or state.finished
+                dead = {r.id for r in state.robots if not r.alive} & failed
+                for c in group.children:
+                    if c.role == "agent" and c.robot_id in dead and c.proc.poll() is None:
+                        c.proc.kill()
             for c in group.children:
                 if c.role == "agent" and c.proc.poll() is not None and not started:
                     raise RunFailed(
@@ -234,7 +272,8 @@ def _follow(
                     and c.robot_id not in reported_dead
                 ):
                     reported_dead.add(c.robot_id or 0)
-                    console.print(
-                        f"robot {c.robot_id}'s process exited (status {c.proc.returncode})"
-                    )
+                    if not (ended and c.proc.returncode == 0):
+                        console.print(
+                            f"robot {c.robot_id}'s process exited (status {c.proc.returncode})"
+                        )
     sys.stderr.flush()

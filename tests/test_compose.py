@@ -1,9 +1,10 @@
 """docker-compose.yml, deploy/Dockerfile and the zenoh configs, checked without a docker engine.
 
-There is no docker engine here, so: the compose file is validated against the published
-Compose Specification schema (the copy vendored by check-jsonschema, run as its CLI), the
-commands it gives each service are parsed by relayswarm's own command line, and those exact
-commands (with the router's host name swapped for loopback) run a small real swarm.
+These need no docker engine (tests/test_docker.py runs the file in real containers): the
+compose file is validated against the published Compose Specification schema (the copy
+vendored by check-jsonschema, run as its CLI), the commands it gives each service are parsed
+by relayswarm's own command line, and those exact commands (with the router's host name
+swapped for loopback) run a small real swarm.
 """
 
 from __future__ import annotations
@@ -84,6 +85,7 @@ def _option(argv: list[str], flag: str) -> list[str]:
 # ------------------------------------------------------------------ the compose specification
 
 
+@pytest.mark.e2e
 def test_compose_file_validates_against_the_compose_spec() -> None:
     r = _validate(COMPOSE)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -98,6 +100,7 @@ def test_compose_file_validates_against_the_compose_spec() -> None:
     ],
     ids=["unknown-key", "wrong-type", "bad-depends-on"],
 )
+@pytest.mark.e2e
 def test_the_schema_check_rejects_a_broken_compose_file(tmp_path: Path, mutate: Any) -> None:
     """The validator really reads the file: each of these small breakages fails it."""
     doc = _load()

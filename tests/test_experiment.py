@@ -12,7 +12,6 @@ from typing import Any
 import pytest
 
 from common import scenario
-from common.scenario import ControllerConfig
 from relayswarm.experiment import SUITES, _finished, _run_key, _slug, _zenoh_args, run_one
 from tests.conftest import relayswarm
 
@@ -20,6 +19,7 @@ PNG = b"\x89PNG"
 MAPS = ("office", "corridor", "twocorridor", "lshape")
 
 
+@pytest.mark.e2e
 def test_short_experiment_writes_tables_and_figures(tmp_path: Path) -> None:
     out = tmp_path / "exp"
     r = relayswarm(
@@ -87,6 +87,7 @@ def _short_suite(tmp_path: Path, suite: str, *only: str) -> dict[str, Any]:
     return doc
 
 
+@pytest.mark.e2e
 def test_ablations_suite_tables_and_bearing_error(tmp_path: Path) -> None:
     doc = _short_suite(tmp_path, "ablations", "c=2", "office BS2", "shadowing 8", "decay 0.5")
     names = list(doc["conditions"])
@@ -111,6 +112,7 @@ def test_ablations_suite_tables_and_bearing_error(tmp_path: Path) -> None:
     assert (doc["out"] / "c_trend_closest_rule.png").read_bytes()[:4] == PNG
 
 
+@pytest.mark.e2e
 def test_buildings_suite_runs_every_shipped_map(tmp_path: Path) -> None:
     doc = _short_suite(tmp_path, "buildings")
     assert list(doc["conditions"]) == ["corridor", "twocorridor", "lshape"]
@@ -119,15 +121,15 @@ def test_buildings_suite_runs_every_shipped_map(tmp_path: Path) -> None:
     assert "| lshape | 1 |" in doc["table"]
 
 
+@pytest.mark.e2e
 def test_beyond_suite_defines_paper_and_tether_pairs(tmp_path: Path) -> None:
     names = [c.name for c in SUITES["beyond"]]
     assert names == [f"{m} {v}" for m in MAPS for v in ("paper", "tether")]
-    if "exploration" not in ControllerConfig.model_fields:
-        pytest.skip("controller.exploration does not exist yet")
     doc = _short_suite(tmp_path, "beyond", "lshape")
     assert list(doc["conditions"]) == ["lshape paper", "lshape tether"]
 
 
+@pytest.mark.e2e
 def test_only_that_matches_nothing_is_a_usage_error() -> None:
     r = relayswarm("experiment", "buildings", "--only", "no such condition")
     assert r.returncode == 2 and "no condition matches" in r.stderr
@@ -154,6 +156,7 @@ def test_zenoh_overrides_go_through_a_scenario_file(tmp_path: Path) -> None:
     assert args[args.index("--scenario") + 1] == "open" and "--c" in args
 
 
+@pytest.mark.e2e
 def test_resume_reuses_finished_runs_and_tabulates_the_rest(tmp_path: Path) -> None:
     out = tmp_path / "abl"
     base = ("experiment", "ablations", "--max-time", "3", "--jobs", "1", "--out", str(out))
@@ -176,3 +179,14 @@ def test_resume_reuses_finished_runs_and_tabulates_the_rest(tmp_path: Path) -> N
     cond = next(c for c in SUITES["ablations"] if c.name == "open c=3 closest-then-filter")
     assert _finished(out / "runs" / _slug(cond.name) / "s1", _run_key(cond, 3.0)) is not None
     assert _finished(out / "runs" / _slug(cond.name) / "s1", _run_key(cond, 5.0)) is None
+
+
+def test_a_child_runs_scenario_file_loads_back_to_the_same_scenario(tmp_path: Path) -> None:
+    from common import scenario as scen
+    from relayswarm.experiment import scenario_toml
+
+    for name in ("office", "open", "lshape"):
+        sc = scen.load(name).with_overrides(**{"controller.c": 3, "seed": 9})
+        path = tmp_path / f"{name}.toml"
+        path.write_text(scenario_toml(sc.model_dump()))
+        assert scen.load(str(path)) == sc

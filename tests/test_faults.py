@@ -1,8 +1,8 @@
 """Faults: robots that die, robots that freeze, a world that goes quiet or dies.
 
-- The most central robot after deployment is SIGKILLed with `--fail K@T0`; the world notices
-  through zenoh liveliness, marks it dead and the run goes on (figures printed for
-  docs/reliability.md).
+- The most central robot after deployment fails with `--fail K@T0`: the world marks it dead at
+  T0, tells its agent to exit (status 3) and the launcher kills its own child too; the run goes
+  on (figures printed for docs/reliability.md).
 - A robot whose process dies on its own (SIGKILLed by the test, no `--fail`) is handled the
   same way; an agent started again for it (same id, or same name) takes it back and it moves
   on from where it stopped; a `--fail` robot stays dead.
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import signal
 import subprocess
 import sys
@@ -190,7 +191,7 @@ def test_the_most_central_robot_is_killed_and_the_run_goes_on(tmp_path: Path) ->
     f = result["failures"][0]
     assert f["robot_id"] == k and f["t"] == pytest.approx(T0)
     assert f["cause"] == "fail" and f["rejoined_at_s"] is None
-    # it answered tick T0 - dt; the world saw its token go before stepping on from T0
+    # it answered tick T0 - dt; the world failed it before stepping on from T0
     assert f["last_answered_s"] == pytest.approx(T0 - result["dt_s"])
     assert f["detected_after_s"] == pytest.approx(result["dt_s"])
     assert result["sim_time_s"] == pytest.approx(T_END)  # the run went on to the end
@@ -198,8 +199,8 @@ def test_the_most_central_robot_is_killed_and_the_run_goes_on(tmp_path: Path) ->
     final = {row["id"]: row for row in result["robots_final"]}
     assert final[k]["alive"] is False and final[k]["behaviour_set"] == "dead"
     assert all(final[i]["alive"] for i in final if i != k)
-    # K's process is gone: SIGKILLed by the world (the launcher saw it exit with -9)
-    assert f"robot {k}'s process exited (status -9)" in r.stderr
+    # K's process is gone: told by the world (status 3), or SIGKILLed by the launcher (-9)
+    assert re.search(rf"robot {k}'s process exited \(status (3|-9)\)", r.stderr), r.stderr[-3000:]
     pid = next(p["pid"] for p in result["processes"] if p["robot_id"] == k)
     assert not psutil.pid_exists(pid) or psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
     # the same failure in the in-process transport gives the same run: the kill is handled
@@ -329,7 +330,8 @@ def test_an_agent_restarted_after_a_crash_rejoins_and_a_failed_robot_stays_dead(
         assert again2.returncode == 1
         assert "robot 2 was killed by --fail in this run" in again2.stderr
         assert launcher.wait(timeout=900) == 0, (tmp_path / "launcher.err").read_text()[-3000:]
-        assert new3.poll() is None and new4.poll() is None  # they drove to the end
+        # they drove to the end, and ended with the run
+        assert new3.wait(timeout=30) == 0 and new4.wait(timeout=30) == 0
     finally:
         watch.close()
     result = read_result(out)
@@ -598,6 +600,7 @@ print("stopped" if stop.is_set() else "not stopped", flush=True)
 """
 
 
+@pytest.mark.e2e
 def test_a_signal_that_lands_while_the_stop_events_lock_is_held_still_stops() -> None:
     """The handler must not take the Event's lock: a world hung so, SIGTERMed twice in a row.
 
@@ -756,15 +759,10 @@ def test_a_killed_world_resumes_from_its_checkpoint_and_the_same_agents_drive_on
             wait_for(lambda log=log: _log_has(log, "claimed again"), 30, f"agent {k}'s claim")
         reclaimed_after = time.monotonic() - restarted_at
         assert world2.wait(timeout=300) == 0, world2_log.read_text()[-3000:]
-        assert all(a.poll() is None for a in agents.values())  # never restarted
     finally:
         watch.close()
-    stopped = {}
-    for k, a in agents.items():  # SIGTERM ends an agent blocked in recv() promptly
-        t0 = time.monotonic()
-        a.send_signal(signal.SIGTERM)
-        assert a.wait(timeout=15) == 0
-        stopped[k] = time.monotonic() - t0
+    for a in agents.values():  # never restarted: the same processes end with the run
+        assert a.wait(timeout=30) == 0
     result = read_result(out)
     assert result["resumed"] == [{"tick": ck_world["tick"], "t": pytest.approx(t_ck)}]
     assert result["sim_time_s"] == pytest.approx(t_end) and result["failures"] == []
@@ -781,8 +779,9 @@ def test_a_killed_world_resumes_from_its_checkpoint_and_the_same_agents_drive_on
     assert not (out / "checkpoint.json").exists()  # finished: nothing left to resume
     for k in agents:
         done = (tmp_path / f"agent-{k}.log").read_text()
-        # the world went twice (killed, then finished) and came back once
-        assert "2 world losses, 1 claims again" in done
+        # the world went once (killed) and came back; the finished one ended them first
+        assert "1 world losses, 1 claims again" in done
+        assert "ended this robot at" in done and ": finished" in done
         # (a stale stop during the outage needs it to outlast stale_after_s, 1 s: a fast
         # restart need not; the stop itself is tested by
         # test_an_agent_without_observations_stops_and_then_carries_on)
@@ -790,6 +789,5 @@ def test_a_killed_world_resumes_from_its_checkpoint_and_the_same_agents_drive_on
         f"\nRESTART world SIGKILLed at t={t_killed:.1f} s, checkpoint t={t_ck:.1f} s; agents "
         f"noticed after {max(noticed.values()):.2f} s; new world ticking {resumed_after:.2f} s "
         f"after its start, all ids claimed again after {reclaimed_after:.2f} s; moved since "
-        f"the checkpoint {', '.join(f'{d:.2f}' for d in moved.values())} m; SIGTERM to exit "
-        f"{max(stopped.values()):.2f} s"
+        f"the checkpoint {', '.join(f'{d:.2f}' for d in moved.values())} m"
     )
