@@ -57,12 +57,13 @@ def test_robots_that_do_not_fit_exit_2_before_any_process_starts(
     tmp_path: Path, transport: str
 ) -> None:
     out = tmp_path / "out"
+    # the office's spawn is drawn for its floor (the open scenario's grows with N)
     r = relayswarm(
-        "run", "--transport", transport, "--scenario", "open", "--robots", "50",
+        "run", "--transport", transport, "--scenario", "office", "--robots", "50",
         "--max-time", "1", "--out", str(out),
     )  # fmt: skip
     line = _one_error_line(r)
-    assert line.startswith("error: cannot place 50 robots in the spawn area of map 'open'")
+    assert line.startswith("error: cannot place 50 robots in the spawn area of map 'office'")
     assert not out.exists()  # nothing started, nothing written
 
 
