@@ -1,10 +1,13 @@
 """World step time: observations() + step() for N robots, office and open space (DESIGN section 8).
 
-    python bench/world_step.py [--json F] [--ticks T] [--cases KIND:N ...]
+    python bench/world_step.py [--json F] [--ticks T] [--cases KIND[@RADIO]:N ...]
 
 Writes at least {"office_20_ms", "open_1000_ms"} (medians, milliseconds). Open space keeps a
 fixed density (robots uniform in a disc of radius 25 * sqrt(N) m: about 15 neighbours each
-within the 100 m range), so the figures show how cost grows with N.
+within the 100 m range), so the figures show how cost grows with N. ``@measured-office`` runs
+a case with that radio preset (the static shadowing field on; keys ``office_measured_20_ms``,
+``open_measured_1000_ms``): every robot drives every tick, so every pair's field is
+recomputed every tick, the worst case (settled robots cost nothing).
 """
 
 from __future__ import annotations
@@ -28,11 +31,16 @@ CASES = (
     ("open", 100),
     ("open", 500),
     ("open", 1000),
+    ("office@measured-office", 20),
+    ("open@measured-office", 1000),
 )
 
 
 def make_world(kind: str, n: int, seed: int = 1) -> World:
+    kind, _, radio = kind.partition("@")
     sc = scen.load(kind).with_overrides(robots=n, seed=seed)
+    if radio:
+        sc = scen.with_radio(sc, radio)
     world_map = load_map(sc.map)
     if kind == "open" and n > 20:  # spread them out at a fixed density instead of the spawn cluster
         return World(sc, _spread_map(world_map, 25.0 * math.sqrt(n)))
@@ -89,8 +97,9 @@ def main() -> None:
         t = bench(kind, n, ticks) * 1e3
         med, p90 = float(np.median(t)), float(np.percentile(t, 90))
         rows.append((f"{kind}, {n} robots", med, p90))
-        figures[f"{kind}_{n}_ms"] = round(med, 3)
-        figures[f"{kind}_{n}_p90_ms"] = round(p90, 3)
+        name = kind.replace("@", "_").replace("measured-office", "measured")
+        figures[f"{name}_{n}_ms"] = round(med, 3)
+        figures[f"{name}_{n}_p90_ms"] = round(p90, 3)
     report("world step (observations + step)", rows, "ms", figures, args.json)
 
 

@@ -635,6 +635,10 @@ def make_certs(
     )
 
 
+from relayswarm.radiotools import radio_app  # noqa: E402  (radio fit / radio show)
+
+app.add_typer(radio_app, name="radio")
+
 experiment_app = typer.Typer(
     help="Reproduce the paper's results, its ablations and more buildings.", no_args_is_help=True
 )
