@@ -95,9 +95,8 @@ def plot_final(
 
 def draw_signal(ax, signal: SignalMap, label: str = "best connected router") -> None:
     """Heat map of ``signal.best_connected_dbm`` and its sensitivity contour, on ``ax``."""
-    best = np.where(np.isfinite(signal.best_connected_dbm), signal.best_connected_dbm, np.nan)
     lo, hi = signal.sensitivity_dbm - 15.0, signal.sensitivity_dbm + 40.0
-    img = np.clip(best, lo, hi)
+    img = np.clip(signal.best_connected_dbm, lo, hi)  # -inf (out of reach) -> lo, NaN stays
     dx = signal.x[1] - signal.x[0] if len(signal.x) > 1 else 1.0
     dy = signal.y[1] - signal.y[0] if len(signal.y) > 1 else 1.0
     extent = (

@@ -414,7 +414,7 @@ def show_png(path: Path, sc, world_map, at: tuple[float, float]) -> None:
     ax.set_title(
         f"{world_map.name}, radio {r.preset}: p0 {r.p0_dbm:g} dBm, n {r.path_loss_exponent:g}, "
         f"walls {r.wall_attenuation_db:g} dB, static {r.static_sigma_db:g} dB / "
-        f"{r.decorrelation_m:g} m, seed {sc.seed}; white: sensitivity {ch.sensitivity_dbm:g} dBm",
+        f"{r.decorrelation_m:g} m, seed {sc.seed}; white: sensitivity {ch.sensitivity_dbm:.1f} dBm",
         fontsize=9,
     )
     ax.set_aspect("equal")
