@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from common import scenario as scen
 from common.scenario import Scenario, ScenarioError
 from worldserver.episode import FailSpec, parse_fail
-from worldserver.maps import MapError, MapModel, load_map
+from worldserver.maps import MapError, MapModel, load_map, load_rosmap
 
 
 class UsageError(ValueError):
@@ -29,6 +29,8 @@ class RunOptions:
     exploration: str | None = None
     fail: tuple[str, ...] = ()
     radio: str | None = None
+    base: str | None = None  # a map_server map's ground station, "X,Y"
+    spawn: str | None = None  # and its spawn disc, "X,Y,R"
 
     def as_args(self) -> list[str]:
         """The same options as command-line arguments, to hand to a child process."""
@@ -44,6 +46,8 @@ class RunOptions:
             ("--closest-rule", self.closest_rule),
             ("--exploration", self.exploration),
             ("--radio", self.radio),
+            ("--base", self.base),
+            ("--spawn", self.spawn),
         ):
             if value is not None:
                 args += [flag, str(value)]
@@ -73,7 +77,10 @@ def resolve(opts: RunOptions) -> tuple[Scenario, MapModel, list[FailSpec]]:
         )
         if opts.radio is not None:
             sc = scen.with_radio(sc, opts.radio)
-        world_map = load_map(sc.map)
+        if opts.base is not None or opts.spawn is not None:
+            world_map = load_rosmap(sc.map, opts.base, opts.spawn)
+        else:
+            world_map = load_map(sc.map)
         failures = [parse_fail(f, sc.robots) for f in opts.fail]
     except (ScenarioError, MapError, ValueError) as err:
         raise UsageError(str(err)) from None
