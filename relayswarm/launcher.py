@@ -30,29 +30,20 @@ from common import keys
 from common.messages import WireError, WorldState, decode
 from common.scenario import Scenario
 from common.zenoh_config import ZenohSettings, free_tcp_port
-from relayswarm.processes import LAUNCHED_AT_ENV, ProcessGroup
+from relayswarm.errors import RunFailed
+from relayswarm.lifecycle import LAUNCHED_AT_ENV
+from relayswarm.processes import ProcessGroup
 from relayswarm.report import status_line
 from relayswarm.runconfig import RunOptions
+from relayswarm.spawner import SpawnerFailed
 
-__all__ = ["LAUNCHED_AT_ENV", "SPAWNER_ENV", "RunFailed", "run_zenoh"]
+__all__ = ["SPAWNER_ENV", "run_zenoh"]
 SPAWNER_ENV = "RELAYSWARM_SPAWNER"  # "0": one fresh interpreter per agent, no spawner
 
 
 def use_spawner() -> bool:
     """Fork agents from the pre-loaded spawner unless turned off or unsupported here."""
     return os.environ.get(SPAWNER_ENV, "1") != "0" and sys.platform.startswith("linux")
-
-
-class RunFailed(RuntimeError):
-    """A child process failed: the message says which and quotes its log.
-
-    ``status``: the exit status the command gives, 2 when the world refused its input (it exits
-    2 on bad input too), else 1 (an internal failure).
-    """
-
-    def __init__(self, message: str, status: int = 1) -> None:
-        super().__init__(message)
-        self.status = status
 
 
 def _world_exited(world_proc: Any, world_log: Path) -> RunFailed:
@@ -117,14 +108,20 @@ def run_zenoh(
     console: Console | None = None,
     secure: bool = False,
     certs_dir: Path | None = None,
+    watch: Any = None,
 ) -> dict[str, Any]:
-    """The whole run; `secure`: every session a mutual-TLS client of an ACL router instead."""
+    """The whole run; `secure`: every session a mutual-TLS client of an ACL router instead.
+
+    `watch`: a relayswarm.viewing Watch (``--record``/``--live``) fed from this observer's
+    session with what the world and the robots publish.
+    """
     import json
 
     console = console or Console(stderr=True)
     world_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     group = ProcessGroup(out_dir / "logs")
     session = None
+    feed = None
     launched_at = time.time()
     try:
         world_net = ["--listen", world_ep]
@@ -157,8 +154,10 @@ def run_zenoh(
             group.start_spawner()  # loads while the world starts
         session = _open_client(observer, world.proc, world.log)
         _wait_world_token(session, run_id, world.proc, world.log)
-        from relayswarm.spawner import SpawnerFailed
+        if watch is not None:
+            from relayswarm.viewing.feed import ZenohFeed
 
+            feed = ZenohFeed(session, run_id, watch)
         jobs = [
             (rid, ["agent", "--run-id", run_id, *agent_net, "--robot-id", str(rid)])
             for rid in range(1, scenario.robots + 1)
@@ -177,6 +176,9 @@ def run_zenoh(
         failed = frozenset(parse_fail(f, scenario.robots).robot_id for f in opts.fail)
         _follow(world, group, states, scenario, console, failed)
         sub.undeclare()
+        if feed is not None:
+            feed.close(wait_finished_s=5.0 if world.proc.returncode == 0 else 0.0)
+            feed = None
         if world.proc.returncode != 0:
             raise _world_exited(world.proc, world.log)
         result_path = out_dir / "result.json"
@@ -189,6 +191,8 @@ def run_zenoh(
         write_result(out_dir, result)
         return result
     finally:
+        if feed is not None:
+            feed.close()
         if session is not None:
             session.close()
         group.stop_all()
