@@ -33,6 +33,7 @@ def test_measured_office_same_result_over_zenoh_and_inproc(tmp_path: Path) -> No
     assert z["signal_coverage_m2"] == i["signal_coverage_m2"]
 
 
+@pytest.mark.e2e
 def test_unknown_radio_preset_is_one_line_exit_2(tmp_path: Path) -> None:
     for cmd in (["run", "--transport", "inproc"], ["world"], ["experiment", "radio"]):
         r = relayswarm(*cmd, "--radio", "cave", "--out", str(tmp_path / "x"), timeout=60)
