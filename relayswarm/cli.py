@@ -716,6 +716,35 @@ for _suite, _runs in (("paper", 10), ("ablations", 3), ("buildings", 3), ("beyon
     _experiment_command(_suite, _runs)
 
 
+maps_app = typer.Typer(
+    help="Floor plans: generate buildings nobody tuned on.", no_args_is_help=True
+)
+app.add_typer(maps_app, name="maps")
+
+
+@maps_app.command("generate")
+def maps_generate(
+    seed: Annotated[int, typer.Option(min=0, max=2**32 - 1, help="the floor's seed")],
+    out: Annotated[Path, typer.Option(help="the GeoJSON file to write")],
+    style: Annotated[str, typer.Option(help="office, hospital, warehouse or rubble")] = "office",
+    area: Annotated[
+        float | None, typer.Option(help="floor area in m^2 (default: 2,000-5,000 by seed)")
+    ] = None,
+    png: Annotated[Path | None, typer.Option(help="also draw the floor to this PNG")] = None,
+) -> None:
+    """Write a generated floor plan (worldserver/mapgen.py) that `run --map` takes."""
+    from worldserver import mapgen
+
+    try:
+        text = mapgen.generate_text(seed, style, area)
+    except mapgen.MapGenError as err:
+        raise _usage(str(err)) from None
+    out.write_text(text)
+    if png is not None:
+        mapgen.draw([out], png)
+    typer.echo(f"wrote {out}")
+
+
 def main() -> None:
     try:
         code = app(standalone_mode=False)  # returns a typer.Exit's code instead of raising it
