@@ -72,6 +72,12 @@ def summary_table(result: dict[str, Any], out_dir: Path) -> Table:
         ("connected to base", f"{100 * result['connected_to_base_fraction']:.0f} %"),
         ("degree min / mean", f"{result['min_degree']} / {result['mean_degree']:.2f}"),
         ("biconnected", str(result["biconnected"])),
+        (
+            "connected time",
+            f"{100 * result.get('connected_time_fraction', 0.0):.1f} % "
+            f"({result.get('disconnected_router_seconds', 0.0):,.0f} router-s cut off; "
+            f"articulation routers {result.get('articulation_routers', [])})",
+        ),
         ("deploy time (95 %)", f"{result['deploy_time_s']:.0f} s"),
         ("distance travelled", f"{result['distance_travelled_m']:,.0f} m"),
         ("failures", str(len(result["failures"]))),

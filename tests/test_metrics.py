@@ -122,3 +122,69 @@ def test_summary_of_a_world() -> None:
     assert s["coverage_m2"] == pytest.approx(metrics.coverage_m2(w.positions, 20.0, boundary))
     assert s["coverage_fraction"] == pytest.approx(s["coverage_m2"] / 10_000)
     assert metrics.summary(w, None, 5.0)["coverage_fraction"] is None
+
+
+def _links(n: int, edges: list[tuple[int, int]]) -> np.ndarray:
+    link = np.zeros((n, n), dtype=bool)
+    for i, j in edges:
+        link[i, j] = link[j, i] = True
+    return link
+
+
+def test_articulation_routers_on_hand_made_graphs() -> None:
+    alive = np.ones(6, dtype=bool)
+    # 0-1-2-3 chain with 4 hanging off 2 and 5 alone: 1 and 2 cut others off; 3, 4, 5 do not
+    g = metrics.link_graph(_links(6, [(0, 1), (1, 2), (2, 3), (2, 4)]), alive)
+    assert metrics.articulation_routers(g) == [1, 2]
+    # a ring through the base: nobody's loss cuts anyone off
+    ring = metrics.link_graph(_links(6, [(0, 1), (1, 2), (2, 3), (3, 4), (4, 5), (5, 0)]), alive)
+    assert metrics.articulation_routers(ring) == []
+    # the base itself is never listed, though it joins two branches
+    star = metrics.link_graph(_links(3, [(0, 1), (0, 2)]), np.ones(3, dtype=bool))
+    assert metrics.articulation_routers(star) == []
+    # a dead router is no articulation point; its death made 3 an island
+    dead = alive.copy()
+    dead[2] = False
+    assert (
+        metrics.articulation_routers(metrics.link_graph(_links(6, [(0, 1), (1, 2), (2, 3)]), dead))
+        == []
+    )
+
+
+def test_connected_time_weights_each_sample_until_the_next() -> None:
+    t = [0.0, 1.0, 2.0, 4.0, 5.0]
+    frac = [1.0, 0.5, 1.0, 0.75, 0.75]
+    alive = [4, 4, 4, 4, 4]
+    share, cut = metrics.connected_time(t, frac, alive)
+    assert share == pytest.approx(3.0 / 5.0)  # 0-1 and 2-4 connected, 1-2 and 4-5 not
+    assert cut == pytest.approx(2 * 1.0 + 1 * 1.0)  # two routers for 1 s, one for 1 s
+    assert metrics.connected_time([0.0], [1.0], [3]) == (1.0, 0.0)
+    with pytest.raises(ValueError):
+        metrics.connected_time([0.0, 1.0], [1.0], [3, 3])
+
+
+def test_connectivity_keys_of_a_run() -> None:
+    """A short office run: the keys agree with the coverage series and with brute force."""
+    from relayswarm.inproc import build_episode, run_inproc
+    from worldserver.episode import FailSpec
+    from worldserver.maps import load_map
+
+    sc = Scenario.model_validate({"map": "office", "robots": 8, "max_time_s": 150.0, "dt_s": 0.2})
+    ep = build_episode(sc, load_map("office"), [FailSpec(3, 60.0)])
+    run_inproc(ep)
+    result = ep.result()
+    series = np.array(result["coverage_series"])
+    full = series[:-1, 2] >= 1.0 - 1e-9
+    dt = np.diff(series[:, 0])
+    assert result["connected_time_fraction"] == pytest.approx(dt[full].sum() / dt.sum(), abs=1e-4)
+    assert (result["disconnected_router_seconds"] == 0) == (result["connected_time_fraction"] == 1)
+    graph = metrics.link_graph(ep.world.link_matrix(), ep.world.alive)
+    reach = metrics.connected_to_base(graph)
+    brute = []
+    for r in sorted(n for n in graph if n != 0):
+        without = graph.copy()
+        without.remove_node(r)
+        if len(metrics.connected_to_base(without)) < len(reach - {r}):
+            brute.append(r)
+    assert result["articulation_routers"] == brute
+    assert 3 not in result["articulation_routers"]  # dead

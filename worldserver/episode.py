@@ -49,6 +49,7 @@ class Sample:
     t: float
     coverage_m2: float
     connected_fraction: float
+    routers_alive: int = 0  # with connected_fraction: how many routers were cut off
 
 
 @dataclass
@@ -141,7 +142,8 @@ class Episode:
         coverage = metrics.coverage_m2(
             w.positions[alive], self.scenario.radio.range_m, self.map.boundary
         )
-        s = Sample(w.t, coverage, metrics.connected_fraction(w.link_matrix(), w.alive))
+        fraction = metrics.connected_fraction(w.link_matrix(), w.alive)
+        s = Sample(w.t, coverage, fraction, int(w.alive[1:].sum()))
         self.samples.append(s)
         if self._initial is None:
             self._initial = s
@@ -174,8 +176,10 @@ class Episode:
         assert first is not None
         return {
             "world": self.world.snapshot(),
-            "samples": [[s.t, s.coverage_m2, s.connected_fraction] for s in self.samples],
-            "initial": [first.t, first.coverage_m2, first.connected_fraction],
+            "samples": [
+                [s.t, s.coverage_m2, s.connected_fraction, s.routers_alive] for s in self.samples
+            ],
+            "initial": [first.t, first.coverage_m2, first.connected_fraction, first.routers_alive],
             "next_sample_t": self._next_sample_t,
             "pending_failures": [[f.robot_id, f.t] for f in self._pending_failures],
             "behaviour_sets": {str(k): v for k, v in self.behaviour_sets.items()},
@@ -222,6 +226,11 @@ class Episode:
         summary = metrics.summary(w, self.map.boundary, sc.radio.range_m)
         times = np.array([s.t for s in self.samples])
         cover = np.array([s.coverage_m2 for s in self.samples])
+        connected_share, cut_seconds = metrics.connected_time(
+            times,
+            [s.connected_fraction for s in self.samples],
+            [s.routers_alive for s in self.samples],
+        )
         robots_final = [
             {
                 "id": r.id,
@@ -257,6 +266,9 @@ class Episode:
             "mean_degree": summary["mean_degree"],
             "connected_to_base_fraction": summary["connected_to_base_fraction"],
             "biconnected": summary["biconnected"],
+            "connected_time_fraction": round(connected_share, 6),
+            "disconnected_router_seconds": round(cut_seconds, 3),
+            "articulation_routers": summary["articulation_routers"],
             "deploy_time_s": round(metrics.deploy_time_s(times, cover, 0.95), 3),
             "distance_travelled_m": round(float(w.distance_travelled.sum()), 3),
             "robots_final": robots_final,

@@ -108,6 +108,43 @@ def biconnected(graph: nx.Graph) -> bool:
     return bool(nx.is_biconnected(graph)) if graph.number_of_nodes() else False
 
 
+def articulation_routers(graph: nx.Graph) -> list[int]:
+    """Routers whose loss would cut others off from the base: articulation points of its component.
+
+    In the base's connected component, removing an articulation point splits it, and the part
+    without the base is then cut off; a router outside that component is cut off already.
+    """
+    reach = connected_to_base(graph)
+    if len(reach) < 3:
+        return []
+    return sorted(int(n) for n in nx.articulation_points(graph.subgraph(reach)) if n != 0)
+
+
+def connected_time(
+    times: Sequence[float] | np.ndarray,
+    fractions: Sequence[float] | np.ndarray,
+    routers_alive: Sequence[int] | np.ndarray,
+) -> tuple[float, float]:
+    """(share of simulated time with every live router connected, router-seconds cut off).
+
+    Samples are a step function: sample i holds from its time to the next sample's, so the
+    last sample closes the run and carries no time of its own (one sample alone: its state).
+    """
+    t = np.asarray(times, dtype=float)
+    frac = np.asarray(fractions, dtype=float)
+    alive = np.asarray(routers_alive, dtype=float)
+    if len(t) == 0 or not len(t) == len(frac) == len(alive):
+        raise ValueError("connected_time needs equal, non-empty series")
+    full = frac >= 1.0 - 1e-9
+    if len(t) == 1:
+        return float(full[0]), 0.0
+    dt = np.diff(t)
+    total = float(dt.sum())
+    share = float(dt[full[:-1]].sum() / total) if total > 0 else float(full[0])
+    cut = float(np.sum(dt * np.rint((1.0 - frac[:-1]) * alive[:-1])))
+    return share, cut
+
+
 def deploy_time_s(
     times: Sequence[float] | np.ndarray,
     coverages: Sequence[float] | np.ndarray,
@@ -135,6 +172,7 @@ def summary(world: World, boundary: Polygon | None, range_m: float | None = None
     connected = coverage_m2(world.positions[reach], rng, boundary) if reach else 0.0
     min_deg, mean_deg = degrees(graph, robots_alive)
     return {
+        "articulation_routers": articulation_routers(graph),
         "coverage_m2": coverage,
         "connected_coverage_m2": connected,
         "coverage_fraction": None if boundary is None else coverage / float(boundary.area),
