@@ -9,7 +9,8 @@ give the same commands, in any process, on any transport. One step:
 3. estimate bearings (:mod:`agent.bearing`, ``pf`` or ``oracle``), of the K strongest
    neighbours only when ``bearing_max_neighbours`` = K is set (:func:`agent.neighbours.attended`);
 4. judge the previous command with this odometry and update acquiescence
-   (:mod:`agent.acquiescence`) and, in ``tether`` mode, the tether (:mod:`agent.tether`);
+   (:mod:`agent.acquiescence`) and, in ``tether`` mode, the tether (:mod:`agent.tether`), in
+   ``anchored`` mode the id-ordered anchors (:mod:`agent.anchoring`);
 5. pick the behaviour set and let its highest-priority active behaviour command
    (:mod:`agent.behaviour_sets`);
 6. turn that output into (v, omega) (:mod:`agent.motion`).
@@ -20,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from agent.acquiescence import Acquiescence, Attempt
+from agent.anchoring import Anchoring
 from agent.bearing import make_estimator
 from agent.behaviour_sets import BS1, BS2, BehaviourSets, Inputs, choose_set
 from agent.behaviours import STOP, Neighbour
@@ -46,7 +48,9 @@ class Controller:
         self._bearings = make_estimator(config, np.random.default_rng(bearing_seq), dt)
         self._acquiescence = Acquiescence(config, dt)
         self._sets = BehaviourSets(config, np.random.default_rng(behaviour_seq), dt)
-        self._tether = Tether(config)
+        self._tether: Tether | Anchoring = (
+            Anchoring(config, robot_id) if config.exploration == "anchored" else Tether(config)
+        )
         self._s_a = config.thresholds_dbm()[0]
         self._heading = 0.0
         self._set = BS1
@@ -85,10 +89,10 @@ class Controller:
         acq = self._acquiescence
         strong = sum(1 for s in smoothed.values() if s >= self._s_a)
         tether = self._tether
-        if tether.observe(obs.odometry, smoothed, in_bs2=self._set == BS2):
+        if tether.observe(obs.odometry, smoothed, in_bs2=self._set == BS2, rssi=obs.rssi):
             acq.abort()
         acq.update(dx, strong, bs2_running=self._set == BS2)
-        reached = acq.reached() and tether.homing is None
+        reached = acq.reached() and tether.homing is None and tether.may_explore()
         chosen = choose_set(self._set, bool(smoothed), reached, acq.exhausted(), self.config.bs2)
         if chosen == BS2 and self._set != BS2:
             tether.start_episode(smoothed)
@@ -100,7 +104,7 @@ class Controller:
             obs.proximity_max_m,
             obs.bumper,
             neighbours,
-            tether.direction(),
+            tether.direction(neighbours),
         )
         if chosen != self._set:
             self._sets.enter(chosen, inputs)

@@ -27,10 +27,10 @@ Parameters: ``exploration``, ``tether_margin_db``, S_a (``aggregation_m``),
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from enum import Enum
 
-from agent.behaviours import Vector
+from agent.behaviours import Neighbour, Vector
 from agent.behaviours.homing import Trail
 from common.scenario import ControllerConfig
 
@@ -57,9 +57,16 @@ class Tether:
         self.homing: Homing | None = None
 
     def observe(
-        self, odometry: tuple[float, float, float], smoothed: Mapping[int, float], in_bs2: bool
+        self,
+        odometry: tuple[float, float, float],
+        smoothed: Mapping[int, float],
+        in_bs2: bool,
+        rssi: Mapping[int, float] | None = None,
     ) -> bool:
-        """Update with this tick's odometry and neighbours; True: end the BS2 episode now."""
+        """Update with this tick's odometry and neighbours; True: end the BS2 episode now.
+
+        ``rssi`` (the raw readings) is not used: the tether judges smoothed values only.
+        """
         if not self.enabled:
             return False
         self.trail.move(*odometry)
@@ -84,7 +91,11 @@ class Tether:
         self.anchors = tuple(sorted(n for n, s in smoothed.items() if s >= self._s_a))
         self.trail.clear()
 
-    def direction(self) -> Vector | None:
+    def may_explore(self) -> bool:
+        """The tether never keeps BS2 from starting (only ends it)."""
+        return True
+
+    def direction(self, neighbours: Sequence[Neighbour] = ()) -> Vector | None:
         """Where homing steers this tick (robot frame), or None when not homing."""
         if self.homing is None:
             return None

@@ -139,13 +139,28 @@ class ControllerConfig(_Frozen):
     wall_follow_detect_factor: float = Field(
         1.5, ge=1, le=10, description="wall-following sees the wall at this many avoid_distance_m"
     )
-    exploration: Literal["paper", "tether"] = Field(
+    exploration: Literal["paper", "tether", "anchored"] = Field(
         "paper",
         description="BS2 as in the paper, or tethered: keep every link held at its start "
-        "(agent/tether.py)",
+        "(agent/tether.py), or anchored: always keep a link to a lower id (agent/anchoring.py)",
     )
     tether_margin_db: float = Field(
         2.0, ge=0, le=30, description="a tethered link is lost below S_a minus this"
+    )
+    anchor_link_m: float = Field(
+        20.0, gt=0, le=10_000, description="anchored: the link floor as a distance (the range)"
+    )
+    anchor_margin_sigmas: float = Field(
+        1.5, ge=0, le=10, description="anchored: margin above the floor in the link's own sigmas"
+    )
+    anchor_margin_min_db: float = Field(
+        1.0, ge=0, le=30, description="anchored: the margin is never thinner than this"
+    )
+    anchor_hysteresis_db: float = Field(
+        1.0, ge=0, le=30, description="anchored: a retreat ends this far above floor + margin"
+    )
+    anchor_redundancy: int = Field(
+        1, ge=1, le=10, description="anchored: lower-id anchors needed before BS2 may start"
     )
 
     @model_validator(mode="after")

@@ -52,6 +52,7 @@ class ClosestRule(StrEnum):
 class Exploration(StrEnum):
     paper = "paper"
     tether = "tether"
+    anchored = "anchored"
 
 
 SCENARIOS_HELP = "open, office, corridor, twocorridor, lshape, or a scenario .toml file"
@@ -81,7 +82,10 @@ RuleOpt = Annotated[
 ]
 ExplorationOpt = Annotated[
     Exploration | None,
-    typer.Option(help="BS2 as in the paper, or tether: keep the links held (agent/tether.py)"),
+    typer.Option(
+        help="BS2 as in the paper, or tether: keep the links held (agent/tether.py), or "
+        "anchored: keep a link to a lower id (agent/anchoring.py)"
+    ),
 ]
 FailOpt = Annotated[
     list[str] | None, typer.Option("--fail", help="K@T: SIGKILL robot K's process at sim time T")

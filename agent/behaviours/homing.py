@@ -19,16 +19,24 @@ from agent.behaviours import Vector
 SPACING_M = 0.5  # one breadcrumb per half metre: finer than a doorway
 REACHED_M = 0.4  # a breadcrumb closer than this is reached
 MAX_CRUMBS = 1000  # 500 m of path; older crumbs are dropped (the robot goes back that far)
+LOOP_SKIP = 3  # the newest crumbs are neighbours by construction, never a loop
 
 
 class Trail:
-    """The dead-reckoned pose and the breadcrumbs since :meth:`clear`."""
+    """The dead-reckoned pose and the breadcrumbs since :meth:`clear`.
 
-    def __init__(self) -> None:
+    With ``cut_loops`` (the ``anchored`` mode keeps one trail for the whole run), a breadcrumb
+    dropped within :data:`SPACING_M` of an older one (not among the last :data:`LOOP_SKIP`)
+    cuts the loop in between: the trail stays the loop-free way back, not every detour of a
+    random walk.
+    """
+
+    def __init__(self, cut_loops: bool = False) -> None:
         self.x = 0.0
         self.y = 0.0
         self.theta = 0.0
         self._crumbs: list[tuple[float, float]] = []
+        self._cut_loops = cut_loops
 
     def __len__(self) -> int:
         return len(self._crumbs)
@@ -44,6 +52,18 @@ class Trail:
             self._crumbs.append((self.x, self.y))
             if len(self._crumbs) > MAX_CRUMBS:
                 del self._crumbs[0]
+            if self._cut_loops:
+                self._cut_loop()
+
+    def _cut_loop(self) -> None:
+        x, y = self.x, self.y
+        crumbs = self._crumbs
+        for k in range(len(crumbs) - LOOP_SKIP - 1):
+            cx, cy = crumbs[k]
+            if (cx - x) ** 2 + (cy - y) ** 2 < SPACING_M * SPACING_M:
+                del crumbs[k + 1 :]
+                crumbs.append((x, y))
+                return
 
     def clear(self) -> None:
         """Start a new trail here (the current pose is the first breadcrumb)."""

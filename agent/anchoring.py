@@ -1,0 +1,114 @@
+"""Id-ordered anchoring (beyond the paper, ``exploration = "anchored"``): connected by construction.
+
+The rule. Robot k is *anchored* while it hears at least one neighbour with a LOWER id (the
+ground station, id 0, counts) whose smoothed RSSI is at or above the link floor plus that
+link's margin (:mod:`agent.link_margin`). Those neighbours are its anchors.
+
+- Anchored: the paper's controller runs unchanged (BS1's forces, BS2's exploration), except
+  that BS2 may start only with at least ``anchor_redundancy`` anchors (two buy a spare path
+  before a robot stretches away).
+- Not anchored: the robot *retreats*: it ends any BS2 episode and walks its own trail back
+  (:class:`agent.behaviours.homing.Trail`, kept for the whole run with loops cut, so it leads
+  back towards where the robot came from and, in the end, to the spawn beside the base) until
+  some lower-id neighbour is again at or above floor + margin + ``anchor_hysteresis_db``. If
+  the trail is walked back and a lower-id neighbour is heard at all, it steers at the strongest
+  one's estimated bearing.
+
+Why it gives a connected network: if every robot is anchored then robot k has a link to some
+j < k, j to some i < j, and so on down to 0: every robot has a path to the base, whatever the
+floor plan, with no message exchanged. A robot only ever breaks the invariant for the few ticks
+it takes to notice its anchor link fell below the floor + margin (it is then still above the
+floor by up to the margin) and turn back. Higher ids follow lower ids; lower ids never wait.
+A router that dies vanishes from the RSSI map (``neighbour_timeout_ticks``); a robot anchored
+only to it finds another lower-id neighbour or walks back until it hears one: recovery.
+
+Reads: ``Observation.rssi`` (smoothed by :mod:`agent.neighbours`, raw for the margins),
+``Observation.odometry``, its own robot id. Parameters: ``anchor_link_m`` (the floor, as a
+free-space-equivalent distance), ``anchor_margin_sigmas``, ``anchor_margin_min_db``,
+``anchor_hysteresis_db``, ``anchor_redundancy``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from enum import Enum
+
+from agent.behaviours import Neighbour, Vector
+from agent.behaviours.homing import Trail
+from agent.link_margin import LinkMargins
+from common.radio import NominalRadio
+from common.scenario import ControllerConfig
+
+
+class Retreat(Enum):
+    """Why the robot is walking back."""
+
+    WEAK = "weak"  # lower-id neighbours heard, none strong enough
+    LOST = "lost"  # no lower-id neighbour heard at all
+
+
+class Anchoring:
+    """The anchors, the run-long trail, and whether the robot is retreating.
+
+    It offers the controller the same hooks as :class:`agent.tether.Tether` (``observe``,
+    ``start_episode``, ``direction``, ``homing``, ``may_explore``).
+    """
+
+    def __init__(self, config: ControllerConfig, robot_id: int) -> None:
+        self.enabled = config.exploration == "anchored"
+        self.robot_id = robot_id
+        self.floor_dbm = NominalRadio(p0_dbm=config.p0_dbm).threshold(config.anchor_link_m)
+        self._hysteresis = config.anchor_hysteresis_db
+        self._redundancy = config.anchor_redundancy
+        self.margins = LinkMargins(config)
+        self.trail = Trail(cut_loops=True)
+        self.trail.clear()
+        self.anchors: tuple[int, ...] = ()
+        self.homing: Retreat | None = None
+        self._lower: dict[int, float] = {}
+
+    def observe(
+        self,
+        odometry: tuple[float, float, float],
+        smoothed: Mapping[int, float],
+        in_bs2: bool,
+        rssi: Mapping[int, float] | None = None,
+    ) -> bool:
+        """Update with this tick's odometry and neighbours; True: end the BS2 episode now."""
+        if not self.enabled:
+            return False
+        self.trail.move(*odometry)
+        self.margins.hear(rssi if rssi is not None else smoothed, smoothed)
+        k = self.robot_id
+        self._lower = {n: s for n, s in smoothed.items() if n < k}
+        floor, margin = self.floor_dbm, self.margins.margin
+        self.anchors = tuple(sorted(n for n, s in self._lower.items() if s >= floor + margin(n)))
+        if self.homing is not None:
+            restore = self._hysteresis
+            if any(s >= floor + margin(n) + restore for n, s in self._lower.items()):
+                self.homing = None
+        elif not self.anchors:
+            self.homing = Retreat.WEAK if self._lower else Retreat.LOST
+        return in_bs2 and self.homing is not None
+
+    def start_episode(self, smoothed: Mapping[int, float]) -> None:
+        """Nothing to hold on to beyond the anchors, which are re-judged every tick."""
+
+    def may_explore(self) -> bool:
+        """BS2 may start: not retreating, with enough anchors for a spare path."""
+        return not self.enabled or (self.homing is None and len(self.anchors) >= self._redundancy)
+
+    def direction(self, neighbours: Sequence[Neighbour] = ()) -> Vector | None:
+        """Where retreating steers this tick (robot frame), or None when not retreating."""
+        if self.homing is None:
+            return None
+        vector = self.trail.home()
+        if vector is not None:
+            return vector
+        self.trail.clear()  # walked all the way back: the trail starts again here
+        lower = [n for n in neighbours if n.id < self.robot_id]
+        if not lower:
+            return None  # BS0 wanders until someone is heard
+        best = max(lower, key=lambda n: (n.rssi, -n.id))
+        return Vector(math.cos(best.bearing), math.sin(best.bearing))

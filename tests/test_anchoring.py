@@ -1,0 +1,180 @@
+"""Id-ordered anchoring (agent/anchoring.py) and link margins (agent/link_margin.py).
+
+Hand-made observations: RSSI maps keyed by neighbour id, odometry increments. Closed-loop parts
+drive a unicycle whose RSSI comes from the true distance, as in tests/test_tether.py.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agent.anchoring import Anchoring, Retreat
+from agent.behaviours import Neighbour
+from agent.controller import Controller
+from agent.link_margin import MIN_READINGS, LinkMargins
+from agent.motion import to_velocity
+from common.messages import Observation
+from common.radio import NominalRadio
+from common.scenario import ControllerConfig
+
+DT = 0.2
+CFG = ControllerConfig(exploration="anchored", anchor_margin_sigmas=1.5, anchor_margin_min_db=1.0)
+RADIO = NominalRadio(p0_dbm=CFG.p0_dbm)
+FLOOR = RADIO.threshold(CFG.anchor_link_m)
+STILL = (0.0, 0.0, 0.0)
+
+
+def feed(a: Anchoring, heard: dict[int, float], ticks: int = 1, in_bs2: bool = False) -> bool:
+    ended = False
+    for _ in range(ticks):
+        ended = a.observe(STILL, heard, in_bs2=in_bs2, rssi=heard) or ended
+    return ended
+
+
+# ------------------------------------------------------------------ link margins
+
+
+def test_margin_follows_each_links_own_spread() -> None:
+    m = LinkMargins(CFG)
+    rng = np.random.default_rng(1)
+    for _ in range(400):
+        readings = {1: -60.0 + rng.normal(0.0, 0.5), 2: -60.0 + rng.normal(0.0, 4.0)}
+        m.hear(readings, readings)
+    assert m.sigma(1) == pytest.approx(0.5, rel=0.35)
+    assert m.sigma(2) == pytest.approx(4.0, rel=0.35)
+    assert m.margin(1) == CFG.anchor_margin_min_db  # 1.5 x 0.5 dB < the 1 dB floor
+    assert m.margin(2) == pytest.approx(1.5 * m.sigma(2))
+
+
+def test_margin_uses_the_prior_until_heard_enough_and_forgets_the_departed() -> None:
+    m = LinkMargins(CFG)
+    for _ in range(MIN_READINGS - 1):
+        m.hear({3: -50.0}, {3: -50.0})
+    assert m.sigma(3) == CFG.rssi_sigma_db
+    m.hear({3: -50.0}, {3: -50.0})
+    assert m.sigma(3) < CFG.rssi_sigma_db
+    m.hear({}, {})  # no longer a neighbour
+    assert m.sigma(3) == CFG.rssi_sigma_db
+
+
+# ------------------------------------------------------------------ the anchor rule
+
+
+def test_only_lower_ids_anchor() -> None:
+    a = Anchoring(CFG, robot_id=5)
+    strong = FLOOR + 15.0
+    feed(a, {6: strong, 9: strong})  # higher ids only: a lower-id robot never waits for them
+    assert a.anchors == () and a.homing is Retreat.LOST
+    a = Anchoring(CFG, robot_id=5)
+    feed(a, {4: strong, 6: strong})
+    assert a.anchors == (4,) and a.homing is None
+    a = Anchoring(CFG, robot_id=1)
+    feed(a, {0: strong, 2: strong, 3: strong})  # the base is robot 1's only possible anchor
+    assert a.anchors == (0,)
+
+
+def test_weak_lower_link_starts_a_retreat_that_ends_above_the_hysteresis() -> None:
+    a = Anchoring(CFG, robot_id=3)
+    margin = 1.5 * CFG.rssi_sigma_db  # the prior's margin: 4.5 dB
+    feed(a, {1: FLOOR + margin + 0.1}, ticks=3)
+    assert a.homing is None and a.may_explore()
+    assert feed(a, {1: FLOOR + margin - 0.1}, in_bs2=True)  # BS2 is ended at once
+    assert a.homing is Retreat.WEAK and not a.may_explore()
+    feed(a, {1: FLOOR + margin + 0.5})  # back above floor + margin, not above the hysteresis
+    assert a.homing is Retreat.WEAK
+    feed(a, {1: FLOOR + margin + CFG.anchor_hysteresis_db + 0.1})
+    assert a.homing is None
+
+
+def test_a_vanished_anchor_is_replaced_by_another_lower_id() -> None:
+    a = Anchoring(CFG, robot_id=7)
+    strong = FLOOR + 12.0
+    feed(a, {2: strong, 4: strong}, ticks=3)
+    assert a.anchors == (2, 4)
+    feed(a, {4: strong})  # robot 2 died: it is no longer in the smoothed map
+    assert a.anchors == (4,) and a.homing is None
+    feed(a, {8: strong})  # 4 gone too, only a higher id is left: walk back
+    assert a.homing is Retreat.LOST
+
+
+def test_redundancy_keeps_bs2_for_robots_with_a_spare_path() -> None:
+    cfg = CFG.model_copy(update={"anchor_redundancy": 2})
+    a = Anchoring(cfg, robot_id=6)
+    strong = FLOOR + 12.0
+    feed(a, {3: strong, 9: strong}, ticks=3)
+    assert a.homing is None and not a.may_explore()  # anchored, but one path only
+    feed(a, {3: strong, 5: strong})
+    assert a.may_explore()
+
+
+def test_after_the_trail_it_steers_at_the_strongest_lower_id() -> None:
+    a = Anchoring(CFG, robot_id=4)
+    feed(a, {2: FLOOR - 1.0, 3: FLOOR - 3.0, 5: FLOOR + 9.0})
+    assert a.homing is Retreat.WEAK
+    neighbours = [
+        Neighbour(2, FLOOR - 1.0, math.pi / 2),
+        Neighbour(3, FLOOR - 3.0, 0.0),
+        Neighbour(5, FLOOR + 9.0, math.pi),
+    ]
+    v = a.direction(neighbours)  # the trail is one crumb where it stands: walked back already
+    assert v is not None and v.angle == pytest.approx(math.pi / 2)
+
+
+def test_paper_mode_is_untouched() -> None:
+    a = Anchoring(ControllerConfig(), robot_id=3)
+    assert not feed(a, {9: FLOOR - 20.0}, in_bs2=True)
+    assert a.homing is None and a.may_explore()
+
+
+# ------------------------------------------------------------------ closed loop
+
+
+class Unicycle:
+    def __init__(self, x: float, y: float, theta: float = 0.0) -> None:
+        self.x, self.y, self.theta = x, y, theta
+
+    def drive(self, linear: float, angular: float) -> tuple[float, float, float]:
+        self.x += math.cos(self.theta) * linear * DT
+        self.y += math.sin(self.theta) * linear * DT
+        self.theta += angular * DT
+        return (linear * DT, 0.0, angular * DT)
+
+
+def test_a_robot_driving_away_turns_back_before_its_only_anchor_link_breaks() -> None:
+    """Driven straight away from its anchor (as dispersion or wall-following might)."""
+    anchor = (0.0, 0.0)
+    robot = Unicycle(5.0, 0.0)
+    a = Anchoring(CFG, robot_id=2)
+    rng = np.random.default_rng(3)
+    farthest = 0.0
+    retreats = 0
+    for _ in range(3000):
+        d = math.hypot(robot.x - anchor[0], robot.y - anchor[1])
+        raw = {1: RADIO.threshold(d) + float(rng.normal(0.0, 2.0))}
+        was = a.homing
+        a.observe(robot.drive(0.0, 0.0), raw, in_bs2=False, rssi=raw)
+        retreats += was is None and a.homing is not None
+        v = a.direction()
+        if v is None:
+            odo = robot.drive(CFG.max_speed_mps, 0.0)  # away from the anchor, along +x
+        else:
+            cmd = to_velocity(v, CFG)
+            odo = robot.drive(cmd.linear, cmd.angular)
+        a.trail.move(*odo)
+        farthest = max(farthest, math.hypot(robot.x, robot.y))
+    assert retreats >= 3  # it kept trying and kept being turned back
+    assert RADIO.threshold(farthest) > FLOOR  # the mean link never fell below the floor
+
+
+def test_controller_in_anchored_mode_homes_when_its_anchor_fades() -> None:
+    cfg = ControllerConfig(exploration="anchored")
+    ctl = Controller(cfg, robot_id=3, seed=1, dt=DT)
+    far = FLOOR + 1.0  # below floor + the prior's 4.5 dB margin
+    rays = (2.0,) * 16
+    for tick in range(5):
+        obs = Observation(tick, tick * DT, (0.1, 0.0, 0.0), rays, 2.0, False, {1: far, 5: -45.0})
+        ctl.step(obs)
+    assert ctl.behaviour == "homing"
