@@ -188,3 +188,24 @@ def test_connectivity_keys_of_a_run() -> None:
             brute.append(r)
     assert result["articulation_routers"] == brute
     assert 3 not in result["articulation_routers"]  # dead
+
+
+def test_most_central_router_cuts_the_most_off() -> None:
+    alive = np.ones(7, dtype=bool)
+    # 0-1-2-3-4 chain, 5 and 6 hang off 3: losing 2 cuts off 3, 4, 5, 6; losing 3 only 4, 5, 6
+    chain = metrics.link_graph(_links(7, [(0, 1), (1, 2), (2, 3), (3, 4), (3, 5), (3, 6)]), alive)
+    assert metrics.most_central_router(chain) == 1  # 1 cuts off everyone else
+    ring = _links(7, [(0, 1), (1, 2), (2, 3), (3, 4), (4, 5), (5, 6), (6, 0)])
+    # a ring through the base: nobody cuts anyone off, betweenness is the same: the lower id
+    assert metrics.most_central_router(metrics.link_graph(ring, alive)) == 1
+    ring[2, 5] = ring[5, 2] = True  # a chord through 2 and 5: they carry the most paths
+    assert metrics.most_central_router(metrics.link_graph(ring, alive)) == 2
+    assert metrics.most_central_router(metrics.link_graph(_links(1, []), alive[:1])) is None
+
+
+def test_fail_central_parses() -> None:
+    from worldserver.episode import CENTRAL, FailSpec, parse_fail
+
+    assert parse_fail("central@300", 20) == FailSpec(CENTRAL, 300.0)
+    with pytest.raises(ValueError, match="central@SECONDS"):
+        parse_fail("middle@300", 20)

@@ -23,12 +23,17 @@ from worldserver import metrics
 from worldserver.maps import MapModel
 from worldserver.world import World
 
-_FAIL = re.compile(r"^\s*(\d+)\s*@\s*(\d+(?:\.\d*)?|\.\d+)\s*$")
+_FAIL = re.compile(r"^\s*(\d+|central)\s*@\s*(\d+(?:\.\d*)?|\.\d+)\s*$")
+CENTRAL = 0  # FailSpec.robot_id of `--fail central@T`: the most central router at time T
 
 
 @dataclass(frozen=True)
 class FailSpec:
-    """`--fail K@T`: kill robot K's process at simulated second T."""
+    """`--fail K@T`: kill robot K's process at simulated second T.
+
+    ``--fail central@T`` (robot_id :data:`CENTRAL`) picks the router at time T whose loss cuts
+    the most others off from the base (:func:`worldserver.metrics.most_central_router`).
+    """
 
     robot_id: int
     t: float
@@ -37,7 +42,9 @@ class FailSpec:
 def parse_fail(spec: str, robots: int) -> FailSpec:
     m = _FAIL.match(spec)
     if not m:
-        raise ValueError(f"--fail {spec!r} must be ROBOT@SECONDS, e.g. 3@120")
+        raise ValueError(f"--fail {spec!r} must be ROBOT@SECONDS or central@SECONDS, e.g. 3@120")
+    if m.group(1) == "central":
+        return FailSpec(CENTRAL, float(m.group(2)))
     rid, t = int(m.group(1)), float(m.group(2))
     if not 1 <= rid <= robots:
         raise ValueError(f"--fail {spec!r}: robot {rid} does not exist (robots are 1..{robots})")
@@ -81,7 +88,15 @@ class Episode:
         """Failures whose time has come; each is returned once."""
         due = [f for f in self._pending_failures if f.t <= self.world.t + 1e-9]
         self._pending_failures = [f for f in self._pending_failures if f not in due]
-        return due
+        return [self._resolve(f) for f in due]
+
+    def _resolve(self, f: FailSpec) -> FailSpec:
+        """A `central@T` failure becomes the most central live router now."""
+        if f.robot_id != CENTRAL:
+            return f
+        w = self.world
+        rid = metrics.most_central_router(metrics.link_graph(w.link_matrix(), w.alive))
+        return FailSpec(rid if rid is not None else 1, f.t)
 
     def robot_died(
         self,
@@ -226,6 +241,10 @@ class Episode:
         summary = metrics.summary(w, self.map.boundary, sc.radio.range_m)
         times = np.array([s.t for s in self.samples])
         cover = np.array([s.coverage_m2 for s in self.samples])
+        for d in self.died:
+            after = [s for s in self.samples if s.t >= d["t"] - 1e-9]
+            back = next((s.t for s in after if s.connected_fraction >= 1.0 - 1e-9), None)
+            d["reconnected_after_s"] = None if back is None else round(back - d["t"], 3)
         connected_share, cut_seconds = metrics.connected_time(
             times,
             [s.connected_fraction for s in self.samples],

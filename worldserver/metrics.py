@@ -120,6 +120,28 @@ def articulation_routers(graph: nx.Graph) -> list[int]:
     return sorted(int(n) for n in nx.articulation_points(graph.subgraph(reach)) if n != 0)
 
 
+def most_central_router(graph: nx.Graph) -> int | None:
+    """The live router whose loss cuts the most others off from the base (`--fail central@T`).
+
+    Ties (every router redundant, say) go to the highest betweenness centrality, then the
+    lower id; None when no router is alive.
+    """
+    routers = sorted(int(n) for n in graph if n != 0)
+    if not routers:
+        return None
+    reach = connected_to_base(graph)
+    between = nx.betweenness_centrality(graph)
+
+    def cut_off(r: int) -> int:
+        if r not in reach:
+            return 0
+        without = graph.copy()
+        without.remove_node(r)
+        return len(reach) - 1 - len(connected_to_base(without))
+
+    return max(routers, key=lambda r: (cut_off(r), between.get(r, 0.0), -r))
+
+
 def connected_time(
     times: Sequence[float] | np.ndarray,
     fractions: Sequence[float] | np.ndarray,
