@@ -638,6 +638,8 @@ SUITE_HELP = {
     "buildings": "20 robots with BS2 on corridor, twocorridor and lshape (office settings).",
     "beyond": "The office and the buildings: the paper's exploration vs controller.exploration "
     "= tether.",
+    "connectivity": "Issue 13: paper, tether and anchored exploration on the office (10 seeds), "
+    "the buildings (3), generated floors 101-120 and a central router killed mid-run.",
 }
 
 
@@ -716,7 +718,13 @@ def _experiment_command(suite: str, default_runs: int) -> None:
     experiment_app.command(suite)(command)
 
 
-for _suite, _runs in (("paper", 10), ("ablations", 3), ("buildings", 3), ("beyond", 3)):
+for _suite, _runs in (
+    ("paper", 10),
+    ("ablations", 3),
+    ("buildings", 3),
+    ("beyond", 3),
+    ("connectivity", 20),
+):
     _experiment_command(_suite, _runs)
 
 

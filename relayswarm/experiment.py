@@ -47,6 +47,9 @@ class Condition:
     )  # metric -> (mean, std)
     groups: tuple[str, ...] = ()  # the tables (ablations) this condition is a row of
     bearing_error: bool = False  # sample the bearing estimates against the truth (inproc only)
+    seeds: tuple[int, ...] | None = None  # these seeds (the first K with --runs K), not 1..K
+    generated: bool = False  # the map is `maps generate --seed SEED` (style by seed), per run
+    fail: tuple[str, ...] = ()  # --fail specs; "central@mid": the most central at max time / 2
 
 
 PAPER_C2 = 204_846.75
@@ -183,11 +186,69 @@ BEYOND = tuple(
     for label, over in (("paper", {}), ("tether", TETHER))
 )
 
+ANCHORED = {"controller.exploration": "anchored"}
+CONNECTIVITY_MODES = (("paper", {}), ("tether", TETHER), ("anchored", ANCHORED))
+CONNECTIVITY_PREFIX = "connectivity: "
+RADIO_PRESETS: dict[str, dict[str, Any]] = {"kind": {}}  # measured-office: see docs/results.md
+GENERATED_EVAL_SEEDS = tuple(range(101, 121))  # never looked at while tuning (seeds 1-20 were)
+FAIL_AT = "central@mid"
+RECONNECT_WITHIN_S = 300.0
+
+
+def _connectivity() -> tuple[Condition, ...]:
+    """Issue 13: the paper's exploration, the tether and anchoring, where connectivity breaks."""
+    out = []
+    for radio, rover in RADIO_PRESETS.items():
+        for label, over in CONNECTIVITY_MODES:
+            g_office = f"{CONNECTIVITY_PREFIX}office, {radio} channel"
+            g_build = f"{CONNECTIVITY_PREFIX}corridor, twocorridor, lshape, {radio} channel"
+            out.append(
+                Condition(
+                    f"office {label} {radio}",
+                    "office",
+                    over | rover,
+                    groups=(g_office,),
+                    seeds=tuple(range(1, 11)),
+                )
+            )
+            out += [
+                Condition(
+                    f"{m} {label} {radio}", m, over | rover, groups=(g_build,), seeds=(1, 2, 3)
+                )
+                for m in BUILDING_MAPS
+            ]
+    for label, over in CONNECTIVITY_MODES:
+        out.append(
+            Condition(
+                f"generated {label} kind",
+                "office",
+                over,
+                groups=(f"{CONNECTIVITY_PREFIX}generated floors 101-120 (one run each), kind",),
+                seeds=GENERATED_EVAL_SEEDS,
+                generated=True,
+            )
+        )
+        out.append(
+            Condition(
+                f"office {label} central killed",
+                "office",
+                over,
+                groups=(f"{CONNECTIVITY_PREFIX}office, the most central router killed mid-run",),
+                seeds=tuple(range(1, 11)),
+                fail=(FAIL_AT,),
+            )
+        )
+    return tuple(out)
+
+
+CONNECTIVITY = _connectivity()
+
 SUITES: dict[str, tuple[Condition, ...]] = {
     "paper": CONDITIONS,
     "ablations": ABLATIONS,
     "buildings": BUILDINGS,
     "beyond": BEYOND,
+    "connectivity": CONNECTIVITY,
 }
 
 
@@ -232,6 +293,12 @@ OPTIONAL_METRICS = (  # only in the rows of the conditions that measure them
     "bearing_error_p90_deg",
     "connected_coverage_m2",  # grouped suites: the area the base can actually reach
     "connected_coverage_fraction",
+    "connected_time_fraction",  # the connectivity suite's (issue 13)
+    "disconnected_router_seconds",
+    "articulation_routers_n",
+    "entry_room_fraction",
+    "reconnected_after_s",
+    "connected_signal_coverage_fraction",
 )
 FLAGS = {"controller.c", "controller.bearing", "controller.bs2"}  # what `run` takes as options
 
@@ -300,6 +367,8 @@ def _zenoh_args(cond: Condition, seed: int, max_time: float | None, out: Path) -
         args.append("--bs2" if over["controller.bs2"] else "--no-bs2")
     if max_time is not None:
         args += ["--max-time", str(max_time)]
+    for f in cond.fail:
+        args += ["--fail", f]
     return args
 
 
@@ -308,10 +377,11 @@ def run_one(
 ) -> dict[str, Any]:
     """One run of one condition; writes its result.json and final.png under `out`."""
     out.mkdir(parents=True, exist_ok=True)
+    cond = _concrete(cond, seed, max_time, out)
     if transport == "zenoh":
         args = _zenoh_args(cond, seed, max_time, out)
         subprocess.run(args, check=True, capture_output=True, timeout=3600)
-        return json.loads((out / "result.json").read_text())
+        return _with_extras(out, json.loads((out / "result.json").read_text()), cond)
     from common import scenario as scen
     from relayswarm.inproc import BearingErrorSampler, build_episode, run_inproc
     from relayswarm.report import finish
@@ -321,7 +391,11 @@ def run_one(
     if max_time is not None:
         over["max_time_s"] = max_time
     sc = scen.load(scenario_ref(cond.scenario)).with_overrides(**over)
-    episode = build_episode(sc, load_map(sc.map), [])
+    from worldserver.episode import parse_fail
+
+    failures = [parse_fail(f, sc.robots) for f in cond.fail]
+    world_map = load_map(sc.map)
+    episode = build_episode(sc, world_map, failures)
     sampler = BearingErrorSampler() if cond.bearing_error else None
     wall = run_inproc(episode, observer=sampler)
     extra = {
@@ -330,7 +404,56 @@ def run_one(
         "wall_time_s": round(wall, 3),
         "processes": [],
     }
-    return finish(episode, out, extra | (sampler.summary() if sampler else {}))
+    result = finish(episode, out, extra | (sampler.summary() if sampler else {}))
+    return _with_extras(out, result, cond)
+
+
+def _with_extras(out: Path, result: dict[str, Any], cond: Condition) -> dict[str, Any]:
+    """Add the connectivity suite's per-run figures to result.json (so --resume finds them)."""
+    extras = _connectivity_extras(result, cond.overrides.get("map", ""))
+    if extras:
+        result = result | extras
+        (out / "result.json").write_text(json.dumps(result, indent=1) + "\n")
+    return result
+
+
+def _concrete(cond: Condition, seed: int, max_time: float | None, out: Path) -> Condition:
+    """Resolve what a condition leaves to the run: its generated floor, `central@mid`."""
+    import dataclasses
+
+    over = dict(cond.overrides)
+    if cond.generated:
+        from worldserver import mapgen
+
+        floor = out / "floor.geojson"
+        floor.write_text(mapgen.generate_text(seed, mapgen.STYLES[seed % len(mapgen.STYLES)]))
+        over["map"] = str(floor)
+    fail = list(cond.fail)
+    if any(f.endswith("@mid") for f in fail):
+        from common import scenario as scen
+
+        full = max_time or scen.load(scenario_ref(cond.scenario)).max_time_s
+        mid = full / 2.0
+        fail = [f.replace("@mid", f"@{mid:g}") for f in fail]
+        # never settle before the failure has had its chance to be repaired
+        over["min_time_s"] = min(full, mid + 2 * RECONNECT_WITHIN_S)
+    return dataclasses.replace(cond, overrides=over, fail=tuple(fail))
+
+
+def _connectivity_extras(result: dict[str, Any], map_ref: str) -> dict[str, Any]:
+    """Per-run figures the connectivity tables need beyond result.json's own keys."""
+    extra: dict[str, Any] = {}
+    if result.get("failures"):
+        extra["reconnected_after_s"] = result["failures"][0].get("reconnected_after_s")
+    path = Path(map_ref)
+    if path.suffix == ".geojson" and path.is_file():
+        room = json.loads(path.read_text()).get("entry_room")
+        if room:
+            x0, y0, x1, y1 = room
+            alive = [r for r in result["robots_final"] if r["alive"]]
+            inside = sum(1 for r in alive if x0 <= r["x"] <= x1 and y0 <= r["y"] <= y1)
+            extra["entry_room_fraction"] = inside / max(1, len(alive))
+    return extra
 
 
 def _job(args: tuple[Condition, int, float | None, str, Path]) -> tuple[str, int, dict[str, Any]]:
@@ -345,6 +468,13 @@ def _row(result: dict[str, Any], grouped: bool = False) -> dict[str, Any]:
     row["biconnected"] = result["biconnected"]
     row["all_connected"] = result["connected_to_base_fraction"] >= 1.0 - 1e-9
     row |= {k: result[k] for k in OPTIONAL_METRICS if k in result}
+    if "articulation_routers" in result:
+        row["articulation_routers_n"] = len(result["articulation_routers"])
+    if result.get("failures"):
+        row["reconnected_after_s"] = result["failures"][0].get("reconnected_after_s")
+        row["reconnected"] = row["reconnected_after_s"] is not None and (
+            row["reconnected_after_s"] <= RECONNECT_WITHIN_S
+        )
     if grouped:
         row["connected_coverage_m2"] = result["connected_coverage_m2"]
         fraction = result["coverage_fraction"]
@@ -369,6 +499,10 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
             }
     out["fraction_all_connected"] = float(np.mean([r["all_connected"] for r in rows]))
     out["fraction_biconnected"] = float(np.mean([r["biconnected"] for r in rows]))
+    if any("reconnected" in r for r in rows):
+        out["fraction_reconnected"] = float(np.mean([r.get("reconnected", False) for r in rows]))
+    if any("entry_room_fraction" in r for r in rows):
+        out["entry_room_max"] = max(r.get("entry_room_fraction", 0.0) for r in rows)
     return out
 
 
@@ -390,6 +524,11 @@ def _finished(run_dir: Path, key: dict[str, Any]) -> dict[str, Any] | None:
         return json.loads((run_dir / "result.json").read_text())
     except (OSError, ValueError):
         return None
+
+
+def _seeds(cond: Condition, runs: int) -> tuple[int, ...]:
+    """The seeds a condition runs: 1..runs, or the first ``runs`` of its own."""
+    return tuple(range(1, runs + 1)) if cond.seeds is None else cond.seeds[:runs]
 
 
 def run_experiment(
@@ -421,8 +560,11 @@ def run_experiment(
             if rows or c.name in results:
                 results[c.name] = rows
     tasks = []
-    for seed in range(1, runs + 1):
+    for k in range(max(len(_seeds(c, runs)) for c in conditions)):
         for c in conditions:
+            if k >= len(_seeds(c, runs)):
+                continue
+            seed = _seeds(c, runs)[k]
             if any(r["seed"] == seed for r in results[c.name]):
                 if progress:
                     progress(f"{c.name} seed {seed}: reused the finished run in {out}")
@@ -512,7 +654,8 @@ def results_markdown(doc: dict[str, Any]) -> str:
     if not groups:
         lines += _paper_table(doc["conditions"])
     for title, names in groups.items():
-        lines += [f"### {title}", "", *_group_table({n: doc["conditions"][n] for n in names}), ""]
+        table = _connectivity_table if title.startswith(CONNECTIVITY_PREFIX) else _group_table
+        lines += [f"### {title}", "", *table({n: doc["conditions"][n] for n in names}), ""]
     for failure in doc.get("failed_runs", ()):
         lines.append(f"FAILED: {failure}")
     return "\n".join(lines).rstrip("\n") + "\n"
@@ -602,6 +745,56 @@ def _group_table(conditions: dict[str, Any]) -> list[str]:
             med, p90 = s.get("bearing_error_median_deg"), s.get("bearing_error_p90_deg")
             row.append(f"{med['mean']:.1f} / {p90['mean']:.1f}" if med and p90 else "-")
         lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
+def _connectivity_table(conditions: dict[str, Any]) -> list[str]:
+    """Issue 13's figures: how often and how long the network is whole, and what it covers."""
+    head = [
+        "condition",
+        "runs",
+        "coverage",
+        "connected coverage",
+        "connected signal coverage",
+        "all connected",
+        "connected time",
+        "router-s cut off",
+        "biconnected",
+        "articulation routers",
+        "in entry room (max)",
+        f"reconnected <= {RECONNECT_WITHIN_S:.0f} s",
+    ]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, cond in conditions.items():
+        s, n = cond["summary"], cond["summary"]["runs"]
+
+        def ms(metric: str, digits: int, scale: float = 1.0, s: dict[str, Any] = s) -> str:
+            if metric not in s:
+                return "-"
+            return _fmt(scale * s[metric]["mean"], scale * s[metric]["std"], digits)
+
+        lines.append(
+            "| "
+            + " | ".join(
+                [
+                    name,
+                    str(n),
+                    f"{ms('coverage_fraction', 1, 100.0)} %",
+                    f"{ms('connected_coverage_fraction', 1, 100.0)} %",
+                    f"{ms('connected_signal_coverage_fraction', 1, 100.0)} %",
+                    f"{round(s['fraction_all_connected'] * n)}/{n}",
+                    ms("connected_time_fraction", 3),
+                    ms("disconnected_router_seconds", 0),
+                    f"{round(s['fraction_biconnected'] * n)}/{n}",
+                    ms("articulation_routers_n", 1),
+                    f"{100 * s['entry_room_max']:.0f} %" if "entry_room_max" in s else "-",
+                    f"{round(s['fraction_reconnected'] * n)}/{n}"
+                    if "fraction_reconnected" in s
+                    else "-",
+                ]
+            )
+            + " |"
+        )
     return lines
 
 

@@ -174,3 +174,31 @@ def test_resume_reuses_finished_runs_and_tabulates_the_rest(tmp_path: Path) -> N
     cond = next(c for c in SUITES["ablations"] if c.name == "open c=3 closest-then-filter")
     assert _finished(out / "runs" / _slug(cond.name) / "s1", _run_key(cond, 3.0)) is not None
     assert _finished(out / "runs" / _slug(cond.name) / "s1", _run_key(cond, 5.0)) is None
+
+
+def test_connectivity_suite_generated_floor_and_central_failure(tmp_path: Path) -> None:
+    """Issue 13's suite: a generated floor per seed, the central router killed at mid-run."""
+    out = tmp_path / "conn"
+    r = relayswarm(
+        *("experiment", "connectivity", "--runs", "1", "--max-time", "40", "--jobs", "2"),
+        *("--out", str(out), "--only", "generated anchored", "--only", "office anchored central"),
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    doc = json.loads((out / "results.json").read_text())
+    gen = doc["conditions"]["generated anchored kind"]["runs"][0]
+    assert gen["seed"] == 101  # the evaluation floors, not 1..K
+    assert 0.0 <= gen["entry_room_fraction"] <= 1.0
+    assert 0.0 <= gen["connected_time_fraction"] <= 1.0
+    floor = out / "runs" / "generated_anchored_kind" / "s101" / "floor.geojson"
+    assert json.loads(floor.read_text())["name"] == "gen-hospital-101"  # style by seed (101 % 4)
+    failed = json.loads(
+        (out / "runs" / "office_anchored_central_killed" / "s1" / "result.json").read_text()
+    )
+    assert [f["t"] for f in failed["failures"]] == [20.0]  # max time / 2
+    assert failed["failures"][0]["reconnected_after_s"] is not None  # all bunched: at once
+    md = (out / "results.md").read_text()
+    assert "connectivity: generated floors" in md and "reconnected <= 300 s" in md
+    assert (out / "connected_over_time.png").read_bytes().startswith(PNG)
+    names = [c.name for c in SUITES["connectivity"]]
+    assert {"office paper kind", "office tether kind", "office anchored kind"} <= set(names)
