@@ -147,3 +147,27 @@ def test_realtime_mode_paces_itself_and_robots_act(tmp_path: Path) -> None:
     # a realtime world never runs ahead of the wall clock (realtime_factor 1)
     assert result["wall_time_s"] >= 0.9 * result["sim_time_s"]
     assert result["distance_travelled_m"] > 0.1  # the robots acted on their latest readings
+
+
+def test_anchored_mode_on_a_generated_floor_same_over_zenoh_and_inproc(tmp_path: Path) -> None:
+    """The anchored controller (issue 13) as 6 agent processes over zenoh equals inproc, with the
+    most central router killed on the way (`--fail central@T`)."""
+    floor = tmp_path / "floor.geojson"
+    gen = relayswarm("maps", "generate", "--seed", "9", "--style", "rubble", "--out", str(floor))
+    assert gen.returncode == 0, gen.stderr
+    common = ["--robots", "6", "--max-time", "60", "--seed", "3", "--map", str(floor)]
+    common += ["--exploration", "anchored", "--fail", "central@30"]
+    results = {}
+    for transport in ("zenoh", "inproc"):
+        out = tmp_path / transport
+        r = relayswarm("run", *common, "--transport", transport, "--out", str(out), timeout=300)
+        assert r.returncode == 0, r.stderr[-3000:]
+        results[transport] = read_result(out)
+    assert results["zenoh"]["robots_final"] == results["inproc"]["robots_final"]
+    for key in ("connected_time_fraction", "disconnected_router_seconds", "articulation_routers"):
+        assert results["zenoh"][key] == results["inproc"][key], key
+    [failure] = results["inproc"]["failures"]
+    assert (
+        failure["t"] == 30.0 and results["zenoh"]["failures"][0]["robot_id"] == failure["robot_id"]
+    )
+    assert results["inproc"]["exploration"] == "anchored"
