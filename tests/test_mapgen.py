@@ -65,6 +65,7 @@ def test_bad_input_names_the_option() -> None:
         generate(1, "office", 10.0)
 
 
+@pytest.mark.e2e
 def test_cli_writes_a_map_run_accepts(tmp_path: Path) -> None:
     out = tmp_path / "floor.geojson"
     cmd = [sys.executable, "-m", "relayswarm", "maps", "generate", "--seed", "4"]
