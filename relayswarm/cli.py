@@ -52,6 +52,7 @@ class ClosestRule(StrEnum):
 class Exploration(StrEnum):
     paper = "paper"
     tether = "tether"
+    anchored = "anchored"
 
 
 SCENARIOS_HELP = "open, office, corridor, twocorridor, lshape, or a scenario .toml file"
@@ -81,7 +82,10 @@ RuleOpt = Annotated[
 ]
 ExplorationOpt = Annotated[
     Exploration | None,
-    typer.Option(help="BS2 as in the paper, or tether: keep the links held (agent/tether.py)"),
+    typer.Option(
+        help="BS2 as in the paper, or tether: keep the links held (agent/tether.py), or "
+        "anchored: keep a link to a lower id (agent/anchoring.py)"
+    ),
 ]
 FailOpt = Annotated[
     list[str] | None, typer.Option("--fail", help="K@T: SIGKILL robot K's process at sim time T")
@@ -783,6 +787,8 @@ SUITE_HELP = {
     "= tether.",
     "radio": "The office with BS1 and BS2 (oracle bearings) in the kind and measured-office "
     "channels (issue 12); --radio puts every condition in one preset.",
+    "connectivity": "Issue 13: paper, tether and anchored exploration on the office (10 seeds), "
+    "the buildings (3), generated floors 101-120 and a central router killed mid-run.",
 }
 
 
@@ -882,8 +888,38 @@ for _suite, _runs in (
     ("buildings", 3),
     ("beyond", 3),
     ("radio", 10),
+    ("connectivity", 20),
 ):
     _experiment_command(_suite, _runs)
+
+
+maps_app = typer.Typer(
+    help="Floor plans: generate buildings nobody tuned on.", no_args_is_help=True
+)
+app.add_typer(maps_app, name="maps")
+
+
+@maps_app.command("generate")
+def maps_generate(
+    seed: Annotated[int, typer.Option(min=0, max=2**32 - 1, help="the floor's seed")],
+    out: Annotated[Path, typer.Option(help="the GeoJSON file to write")],
+    style: Annotated[str, typer.Option(help="office, hospital, warehouse or rubble")] = "office",
+    area: Annotated[
+        float | None, typer.Option(help="floor area in m^2 (default: 2,000-5,000 by seed)")
+    ] = None,
+    png: Annotated[Path | None, typer.Option(help="also draw the floor to this PNG")] = None,
+) -> None:
+    """Write a generated floor plan (worldserver/mapgen.py) that `run --map` takes."""
+    from worldserver import mapgen
+
+    try:
+        text = mapgen.generate_text(seed, style, area)
+    except mapgen.MapGenError as err:
+        raise _usage(str(err)) from None
+    out.write_text(text)
+    if png is not None:
+        mapgen.draw([out], png)
+    typer.echo(f"wrote {out}")
 
 
 def main() -> None:
