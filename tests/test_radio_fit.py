@@ -97,6 +97,7 @@ def test_few_aps_widen_the_uncertainty_of_n(tmp_path: Path) -> None:
     assert errs[0] > 0.05 and errs[0] > 1.5 * errs[1]  # the covariance alone: about 0.017
 
 
+@pytest.mark.e2e
 def test_fit_cli_writes_a_radio_table_a_scenario_can_use(tmp_path: Path) -> None:
     f = tmp_path / "survey.csv"
     write_survey(f, MEASURED, seed=3, samples=2, n_aps=20)
@@ -126,6 +127,7 @@ def test_fit_cli_writes_a_radio_table_a_scenario_can_use(tmp_path: Path) -> None
     assert "[radio]" in r.stdout and "+-" in r.stdout
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize(
     ("text", "needle"),
     [
@@ -144,11 +146,13 @@ def test_unusable_surveys_exit_2_with_one_line(tmp_path: Path, text: str, needle
     assert len(lines) == 1 and needle in lines[0], lines
 
 
+@pytest.mark.e2e
 def test_missing_survey_file_exits_2(tmp_path: Path) -> None:
     r = relayswarm("radio", "fit", str(tmp_path / "none.csv"), timeout=60)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.e2e
 def test_show_draws_the_field_from_a_point(tmp_path: Path) -> None:
     out = tmp_path / "show.png"
     r = relayswarm(
