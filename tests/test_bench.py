@@ -82,6 +82,7 @@ def test_lockstep_runs_both_transports_and_measures_memory(tmp_path: Path) -> No
     assert "inproc / zenoh ticks per s, N=3" in r.stdout
 
 
+@pytest.mark.e2e
 def test_inproc_writes_ticks_per_second_and_the_parts(tmp_path: Path) -> None:
     out = tmp_path / "inproc.json"
     r = bench("inproc.py", "--ticks", "5", "--warmup", "2", "--codec", "--json", str(out))
