@@ -48,6 +48,17 @@ def read_result(out: Path) -> dict[str, Any]:
     return json.loads((out / "result.json").read_text())
 
 
+def run_on_both_transports(tmp_path: Path, *args: str) -> dict[str, dict[str, Any]]:
+    """`relayswarm run ARGS` over zenoh and in process; each transport's result.json."""
+    results = {}
+    for transport in ("zenoh", "inproc"):
+        out = tmp_path / transport
+        r = relayswarm("run", *args, "--transport", transport, "--out", str(out), timeout=300)
+        assert r.returncode == 0, r.stderr[-3000:]
+        results[transport] = read_result(out)
+    return results
+
+
 @pytest.fixture
 def reaper() -> Iterator[list[subprocess.Popen[bytes]]]:
     """Popen objects appended here, and their children, are killed after the test, pass or fail."""

@@ -10,7 +10,14 @@ from pathlib import Path
 import psutil
 import pytest
 
-from tests.conftest import CLI, interruptible, read_result, relayswarm, wait_for
+from tests.conftest import (
+    CLI,
+    interruptible,
+    read_result,
+    relayswarm,
+    run_on_both_transports,
+    wait_for,
+)
 
 pytestmark = pytest.mark.e2e
 
@@ -157,12 +164,7 @@ def test_anchored_mode_on_a_generated_floor_same_over_zenoh_and_inproc(tmp_path:
     assert gen.returncode == 0, gen.stderr
     common = ["--robots", "6", "--max-time", "60", "--seed", "3", "--map", str(floor)]
     common += ["--exploration", "anchored", "--fail", "central@30"]
-    results = {}
-    for transport in ("zenoh", "inproc"):
-        out = tmp_path / transport
-        r = relayswarm("run", *common, "--transport", transport, "--out", str(out), timeout=300)
-        assert r.returncode == 0, r.stderr[-3000:]
-        results[transport] = read_result(out)
+    results = run_on_both_transports(tmp_path, *common)
     assert results["zenoh"]["robots_final"] == results["inproc"]["robots_final"]
     for key in ("connected_time_fraction", "disconnected_router_seconds", "articulation_routers"):
         assert results["zenoh"][key] == results["inproc"][key], key

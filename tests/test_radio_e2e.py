@@ -6,19 +6,14 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import read_result, relayswarm
+from tests.conftest import relayswarm, run_on_both_transports
 
 
 @pytest.mark.e2e
 def test_measured_office_same_result_over_zenoh_and_inproc(tmp_path: Path) -> None:
     """The static field lives in the world: both transports see the same building."""
     common = ["--robots", "5", "--max-time", "30", "--seed", "3", "--radio", "measured-office"]
-    results = {}
-    for transport in ("zenoh", "inproc"):
-        out = tmp_path / transport
-        r = relayswarm("run", *common, "--transport", transport, "--out", str(out), timeout=300)
-        assert r.returncode == 0, r.stderr[-3000:]
-        results[transport] = read_result(out)
+    results = run_on_both_transports(tmp_path, *common)
     z, i = results["zenoh"], results["inproc"]
     assert z["robots_final"] == i["robots_final"]
     assert any(abs(r["x"] - 1.5) + abs(r["y"] - 15) > 0.5 for r in i["robots_final"])
