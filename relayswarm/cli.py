@@ -13,13 +13,13 @@ import sys
 import threading
 import time
 from datetime import datetime
-from enum import Enum, StrEnum
+from enum import StrEnum
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
-UsageError = typer.BadParameter.__mro__[1]
+from relayswarm.options import SCENARIOS_HELP, RunOptions, option, scenario_options
 
 app = typer.Typer(
     add_completion=False,
@@ -34,70 +34,8 @@ class Transport(StrEnum):
     inproc = "inproc"
 
 
-class Bearing(StrEnum):
-    pf = "pf"
-    oracle = "oracle"
-
-
-class Mode(StrEnum):
-    lockstep = "lockstep"
-    realtime = "realtime"
-
-
-class ClosestRule(StrEnum):
-    closest_then_filter = "closest-then-filter"
-    filter_then_closest = "filter-then-closest"
-
-
-class Exploration(StrEnum):
-    paper = "paper"
-    tether = "tether"
-    anchored = "anchored"
-
-
-SCENARIOS_HELP = "open, office, corridor, twocorridor, lshape, or a scenario .toml file"
-ScenarioOpt = Annotated[str, typer.Option(help=SCENARIOS_HELP)]
-MapOpt = Annotated[
-    str | None,
-    typer.Option("--map", help="a built-in map name or a GeoJSON file (overrides the scenario's)"),
-]
-RobotsOpt = Annotated[int | None, typer.Option(min=1, max=5000, help="number of robotic routers")]
-COpt = Annotated[
-    int | None, typer.Option("--c", min=1, max=100, help="closest neighbours in the force sums")
-]
-Bs2Opt = Annotated[
-    bool | None, typer.Option("--bs2/--no-bs2", help="enable behaviour set 2 (wall-following)")
-]
-BearingOpt = Annotated[
-    Bearing | None, typer.Option(help="pf (particle filter) or oracle (sim-only truth + noise)")
-]
-SeedOpt = Annotated[int | None, typer.Option(min=0, max=2**32 - 1)]
-MaxTimeOpt = Annotated[
-    float | None, typer.Option("--max-time", min=0.001, help="simulated seconds")
-]
-ModeOpt = Annotated[Mode | None, typer.Option(help="lockstep (deterministic) or realtime")]
-RuleOpt = Annotated[
-    ClosestRule | None,
-    typer.Option("--closest-rule", help="reading of 'the c closest neighbours that comply'"),
-]
-ExplorationOpt = Annotated[
-    Exploration | None,
-    typer.Option(
-        help="BS2 as in the paper, or tether: keep the links held (agent/tether.py), or "
-        "anchored: keep a link to a lower id (agent/anchoring.py)"
-    ),
-]
-FailOpt = Annotated[
-    list[str] | None, typer.Option("--fail", help="K@T: SIGKILL robot K's process at sim time T")
-]
-RadioOpt = Annotated[
-    str | None,
-    typer.Option(
-        "--radio",
-        help="the channel preset: kind (the scenario's own, default), measured-office, "
-        "itu-office (relayswarm/radios/NAME.toml)",
-    ),
-]
+MaxTimeOpt = option("max_time")
+RadioOpt = option("radio")
 RunIdOpt = Annotated[str | None, typer.Option("--run-id", help="the <run> part of every key")]
 ListenOpt = Annotated[
     list[str] | None,
@@ -116,12 +54,6 @@ CertsOpt = Annotated[
         help="secure mode: a directory from `relayswarm certs`; connect over mutual TLS "
         "to the secure router with this party's certificate",
     ),
-]
-BaseOpt = Annotated[
-    str | None, typer.Option("--base", help="a map_server map's ground station X,Y (metres)")
-]
-SpawnOpt = Annotated[
-    str | None, typer.Option("--spawn", help="a map_server map's spawn disc X,Y,R (metres)")
 ]
 RecordOpt = Annotated[
     str | None,
@@ -145,14 +77,6 @@ LivePortOpt = Annotated[
 LiveHostOpt = Annotated[
     str, typer.Option("--live-host", help="the live view's address (0.0.0.0: every interface)")
 ]
-
-
-def _options(**kw: object):
-    from relayswarm.runconfig import RunOptions
-
-    enums = {k: (v.value if isinstance(v, Enum) else v) for k, v in kw.items()}
-    enums["fail"] = tuple(enums.get("fail") or ())
-    return RunOptions(**enums)  # type: ignore[arg-type]
 
 
 def _usage(message: str) -> typer.Exit:
@@ -180,26 +104,15 @@ def _default_out(scenario: str, seed: int) -> Path:
 
 
 @app.command()
+@scenario_options()
 def run(
-    scenario: ScenarioOpt = "office",
-    map: MapOpt = None,
-    robots: RobotsOpt = None,
-    c: COpt = None,
-    bs2: Bs2Opt = None,
-    bearing: BearingOpt = None,
-    seed: SeedOpt = None,
-    max_time: MaxTimeOpt = None,
+    opts: RunOptions,
     transport: Annotated[
         Transport, typer.Option(help="zenoh: one OS process per robot; inproc: one process")
     ] = Transport.zenoh,
-    mode: ModeOpt = None,
-    closest_rule: RuleOpt = None,
-    exploration: ExplorationOpt = None,
     run_id: RunIdOpt = None,
     listen: ListenOpt = None,
     connect: ConnectOpt = None,
-    fail: FailOpt = None,
-    radio: RadioOpt = None,
     out: Annotated[
         Path | None, typer.Option(help="output folder (default: a new folder under ./runs/)")
     ] = None,
@@ -213,8 +126,6 @@ def run(
             "--certs", help="with --secure: certificates to use (default: new ones in OUT/certs)"
         ),
     ] = None,
-    base: BaseOpt = None,
-    spawn: SpawnOpt = None,
     record: RecordOpt = None,
     record_field: RecordFieldOpt = False,
     live: LiveOpt = False,
@@ -222,86 +133,104 @@ def run(
     live_host: LiveHostOpt = "127.0.0.1",
 ) -> None:
     """Deploy a swarm: a world server and one OS process per robot -> result.json, final.png."""
-    from relayswarm.runconfig import UsageError, resolve
+    from relayswarm.report import print_summary
+    from relayswarm.runconfig import resolve  # the scenario stack: not loaded for `agent`
 
-    opts = _options(
-        scenario=scenario,
-        map=map,
-        robots=robots,
-        c=c,
-        bs2=bs2,
-        bearing=bearing,
-        seed=seed,
-        max_time=max_time,
-        mode=mode,
-        closest_rule=closest_rule,
-        exploration=exploration,
-        fail=fail,
-        radio=radio,
-        base=base,
-        spawn=spawn,
-    )
+    listen, connect = tuple(listen or ()), tuple(connect or ())
     try:
         sc, world_map, failures = resolve(opts)
-        from common import keys
-        from common.zenoh_config import check_endpoint
-
-        rid = keys.check_run_id(run_id or f"run{os.getpid()}{int(time.time()) % 100000}")
-        for e in (*(listen or ()), *(connect or ())):
-            check_endpoint(e)
-        if certs is not None and not secure:
-            raise ValueError("--certs goes with --secure")
-        if secure:
-            from relayswarm.secure import check_run_options
-
-            check_run_options(transport.value, listen or (), connect or (), certs, sc.robots)
+        rid = _check_run(transport, sc, run_id, listen, connect, secure, certs)
         from relayswarm.worldproc import check_fit, prepare_out
 
         check_fit(sc, world_map, failures)  # before any process starts, on either transport
-        out_dir = prepare_out(out or _default_out(scenario, sc.seed))
-    except (UsageError, ValueError) as err:
+        out_dir = prepare_out(out or _default_out(opts.scenario, sc.seed))
+    except ValueError as err:  # UsageError included
         raise _usage(str(err)) from None
-    from relayswarm.report import print_summary
-
-    watch = None
-    if record_field and record is None and not live:
-        raise _usage("--record-field goes with --record or --live")
-    if record is not None or live:
-        from relayswarm.viewing.commands import open_watch
-
-        field = (sc, world_map) if record_field else None
-        try:
-            watch = open_watch(record, out_dir, live, live_host, live_port, field)
-        except ValueError as err:
-            raise _usage(str(err)) from None
+    watch = _open_watch(sc, world_map, out_dir, record, record_field, live, live_host, live_port)
     if transport is Transport.inproc:
         result = _run_inproc(sc, world_map, failures, out_dir, watch)
     else:
-        from relayswarm.errors import RunFailed
-        from relayswarm.launcher import run_zenoh
-
-        signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
-        try:
-            result = run_zenoh(
-                opts,
-                sc,
-                out_dir,
-                rid,
-                tuple(listen or ()),
-                tuple(connect or ()),
-                secure=secure,
-                certs_dir=certs,
-                watch=watch,
-            )
-        except RunFailed as err:
-            typer.echo(f"error: {err}", err=True)
-            raise typer.Exit(err.status) from None
-        except KeyboardInterrupt:
-            typer.echo("interrupted: every child process was stopped", err=True)
-            raise typer.Exit(130) from None
+        result = _run_zenoh(opts, sc, out_dir, rid, listen, connect, secure, certs, watch)
     print_summary(result, out_dir)
     if watch is not None and watch.record is not None:
         typer.echo(f"recording: {watch.record}")
+
+
+def _check_run(
+    transport: Transport,
+    sc: Any,
+    run_id: str | None,
+    listen: tuple[str, ...],
+    connect: tuple[str, ...],
+    secure: bool,
+    certs: Path | None,
+) -> str:
+    """`run`'s network options, checked before anything starts; the run id to use."""
+    from common import keys
+    from common.zenoh_config import check_endpoint
+
+    rid = keys.check_run_id(run_id or f"run{os.getpid()}{int(time.time()) % 100000}")
+    for e in (*listen, *connect):
+        check_endpoint(e)
+    if certs is not None and not secure:
+        raise ValueError("--certs goes with --secure")
+    if secure:
+        from relayswarm.secure import check_run_options
+
+        check_run_options(transport.value, listen, connect, certs, sc.robots)
+    return rid
+
+
+def _open_watch(
+    sc: Any,
+    world_map: Any,
+    out_dir: Path,
+    record: str | None,
+    record_field: bool,
+    live: bool,
+    live_host: str,
+    live_port: int,
+) -> Any:
+    """`--record` / `--live`: the viewer's Watch, or None without either."""
+    if record_field and record is None and not live:
+        raise _usage("--record-field goes with --record or --live")
+    if record is None and not live:
+        return None
+    from relayswarm.viewing.commands import open_watch
+
+    field = (sc, world_map) if record_field else None
+    try:
+        return open_watch(record, out_dir, live, live_host, live_port, field)
+    except ValueError as err:
+        raise _usage(str(err)) from None
+
+
+def _run_zenoh(
+    opts: RunOptions,
+    sc: Any,
+    out_dir: Path,
+    rid: str,
+    listen: tuple[str, ...],
+    connect: tuple[str, ...],
+    secure: bool,
+    certs: Path | None,
+    watch: Any,
+) -> dict:
+    """`run --transport zenoh`: the launcher, its failures as exit statuses."""
+    from relayswarm.errors import RunFailed
+    from relayswarm.launcher import run_zenoh
+
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        return run_zenoh(
+            opts, sc, out_dir, rid, listen, connect, secure=secure, certs_dir=certs, watch=watch
+        )
+    except RunFailed as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(err.status) from None
+    except KeyboardInterrupt:
+        typer.echo("interrupted: every child process was stopped", err=True)
+        raise typer.Exit(130) from None
 
 
 def _run_inproc(sc, world_map, failures, out_dir: Path, watch=None) -> dict:
@@ -361,20 +290,11 @@ def _run_inproc(sc, world_map, failures, out_dir: Path, watch=None) -> dict:
 
 
 @app.command()
+@scenario_options(
+    scenario=(Annotated[str | None, typer.Option(help=f"{SCENARIOS_HELP} (default office)")], None)
+)
 def world(
-    scenario: Annotated[str | None, typer.Option(help=f"{SCENARIOS_HELP} (default office)")] = None,
-    map: MapOpt = None,
-    robots: RobotsOpt = None,
-    c: COpt = None,
-    bs2: Bs2Opt = None,
-    bearing: BearingOpt = None,
-    seed: SeedOpt = None,
-    max_time: MaxTimeOpt = None,
-    mode: ModeOpt = None,
-    closest_rule: RuleOpt = None,
-    exploration: ExplorationOpt = None,
-    fail: FailOpt = None,
-    radio: RadioOpt = None,
+    opts: RunOptions,
     run_id: Annotated[
         str | None, typer.Option("--run-id", help="default: 'default', or the checkpoint's")
     ] = None,
@@ -412,77 +332,14 @@ def world(
             "pending --fail from it; --out defaults to DIR)",
         ),
     ] = None,
-    base: BaseOpt = None,
-    spawn: SpawnOpt = None,
 ) -> None:
     """Only the world server, for multi-host runs: robots join with `relayswarm agent`."""
     from relayswarm.lifecycle import die_with_parent
-    from relayswarm.runconfig import UsageError, resolve
 
     die_with_parent()
-    given = {
-        "--scenario": scenario,
-        "--map": map,
-        "--robots": robots,
-        "--c": c,
-        "--bs2": bs2,
-        "--bearing": bearing,
-        "--seed": seed,
-        "--max-time": max_time,
-        "--mode": mode,
-        "--closest-rule": closest_rule,
-        "--exploration": exploration,
-        "--fail": fail or None,
-        "--radio": radio,
-        "--base": base,
-        "--spawn": spawn,
-    }
-    opts = _options(
-        scenario=scenario or "office",
-        map=map,
-        robots=robots,
-        c=c,
-        bs2=bs2,
-        bearing=bearing,
-        seed=seed,
-        max_time=max_time,
-        mode=mode,
-        closest_rule=closest_rule,
-        exploration=exploration,
-        fail=fail,
-        radio=radio,
-        base=base,
-        spawn=spawn,
-    )
     try:
-        checkpoint = None
-        if resume is not None:
-            from relayswarm.worldproc import load_checkpoint
-
-            if clash := [k for k, v in given.items() if v is not None]:
-                raise ValueError(
-                    f"--resume takes the scenario from its checkpoint: drop {', '.join(clash)}"
-                )
-            checkpoint = load_checkpoint(resume)
-            sc, world_map, failures = checkpoint.scenario, checkpoint.world_map, []
-        else:
-            sc, world_map, failures = resolve(opts)
-        from common.zenoh_config import ZenohSettings
-
-        # Connected to a router and told nothing to listen on, the world is a client of it:
-        # no listening socket (a peer would listen on every interface, past the router's ACL).
-        tls = {}
-        if certs is not None:
-            from relayswarm import secure
-
-            tls = secure.tls_fields(secure.party_identity(certs, "world", listen, connect))
-        settings = ZenohSettings(
-            mode="client" if connect and not listen else "peer",
-            listen=tuple(listen or (() if connect else ("tcp/127.0.0.1:7447",))),
-            connect=tuple(connect or ()),
-            config_file=zenoh_config,
-            **tls,
-        )
+        sc, world_map, failures, checkpoint = _world_inputs(opts, resume)
+        settings = _world_settings(listen, connect, certs, zenoh_config)
         from common import keys
 
         run_id = keys.check_run_id(
@@ -492,7 +349,7 @@ def world(
 
         check_fit(sc, world_map, failures)
         out_dir = prepare_out(out or resume or _default_out(f"world-{sc.name}", sc.seed))
-    except (UsageError, ValueError) as err:
+    except ValueError as err:  # UsageError included
         raise _usage(str(err)) from None
     from relayswarm.worldproc import serve
 
@@ -511,6 +368,51 @@ def world(
         resume=checkpoint,
     )
     raise typer.Exit(code)
+
+
+def _world_inputs(opts: RunOptions, resume: Path | None) -> tuple[Any, Any, list, Any]:
+    """The scenario, map and failures: from the options, or all from a checkpoint (--resume)."""
+    if resume is None:
+        from dataclasses import replace
+
+        from relayswarm.runconfig import resolve  # the scenario stack: not loaded for `agent`
+
+        return *resolve(replace(opts, scenario=opts.scenario or "office")), None
+    if clash := opts.given():
+        raise ValueError(
+            f"--resume takes the scenario from its checkpoint: drop {', '.join(clash)}"
+        )
+    from relayswarm.worldproc import load_checkpoint
+
+    checkpoint = load_checkpoint(resume)
+    return checkpoint.scenario, checkpoint.world_map, [], checkpoint
+
+
+def _world_settings(
+    listen: list[str] | None,
+    connect: list[str] | None,
+    certs: Path | None,
+    zenoh_config: Path | None,
+) -> Any:
+    """The world's zenoh session settings.
+
+    Connected to a router and told nothing to listen on, the world is a client of it: no
+    listening socket (a peer would listen on every interface, past the router's ACL).
+    """
+    from common.zenoh_config import ZenohSettings
+
+    tls = {}
+    if certs is not None:
+        from relayswarm import secure
+
+        tls = secure.tls_fields(secure.party_identity(certs, "world", listen, connect))
+    return ZenohSettings(
+        mode="client" if connect and not listen else "peer",
+        listen=tuple(listen or (() if connect else ("tcp/127.0.0.1:7447",))),
+        connect=tuple(connect or ()),
+        config_file=zenoh_config,
+        **tls,
+    )
 
 
 @app.command()
@@ -928,9 +830,10 @@ def main() -> None:
     sys.argv[1:] = optional_record_value(sys.argv[1:])
     try:
         code = app(standalone_mode=False)  # returns a typer.Exit's code instead of raising it
-    except UsageError as err:  # typer vendors click; its UsageError is the base of BadParameter
+    except typer.TyperException as err:  # typer's bad-option errors: a UsageError exits 2
+        # (typer 0.29 vendors click as typer._click: click.UsageError is not their base)
         typer.echo(f"error: {err.format_message()}", err=True)
-        sys.exit(2)
+        sys.exit(err.exit_code)
     except typer.Abort:
         sys.exit(130)
     except typer.Exit as err:

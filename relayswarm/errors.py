@@ -13,3 +13,7 @@ class RunFailed(RuntimeError):
     def __init__(self, message: str, status: int = 1) -> None:
         super().__init__(message)
         self.status = status
+
+
+class UsageError(ValueError):
+    """A bad option, scenario or map: the CLI prints it on one line and exits 2."""

@@ -21,6 +21,7 @@ ablation); the paper suite has none and keeps its single table against the paper
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
@@ -34,6 +35,8 @@ from typing import Any
 
 import numpy as np
 import tomli_w
+
+from relayswarm.options import RunOptions, override_keys
 
 PAPER_INITIAL_OPEN_M2 = 31_416.0
 
@@ -317,7 +320,6 @@ OPTIONAL_METRICS = (  # only in the rows of the conditions that measure them
     "reconnected_after_s",
     "connected_signal_coverage_fraction",
 )
-FLAGS = {"controller.c", "controller.bearing", "controller.bs2"}  # what `run` takes as options
 
 
 def _slug(name: str) -> str:
@@ -343,44 +345,36 @@ def _radio(cond: Condition, radio: str | None) -> str | None:
     return radio if radio is not None else cond.radio
 
 
+def run_options(
+    cond: Condition, seed: int, max_time: float | None, radio: str | None = None
+) -> tuple[RunOptions, dict[str, Any]]:
+    """One run of ``cond`` as `run` options, and the scenario overrides no option carries."""
+    over = dict(cond.overrides)
+    given = {name: over.pop(key) for name, key in override_keys().items() if key in over}
+    opts = RunOptions(
+        scenario=scenario_ref(cond.scenario),
+        seed=seed,
+        max_time=max_time,
+        radio=_radio(cond, radio),
+        fail=cond.fail,
+        **given,
+    )
+    return opts, over
+
+
 def _zenoh_args(
     cond: Condition, seed: int, max_time: float | None, out: Path, radio: str | None = None
 ) -> list[str]:
-    """`relayswarm run` arguments: the paper's options as flags, any other override in a file."""
-    scenario = scenario_ref(cond.scenario)
-    over = dict(cond.overrides)
-    if set(over) - FLAGS:
+    """`relayswarm run` arguments: the options as flags, any other override in a file."""
+    opts, over = run_options(cond, seed, max_time, radio)
+    if over:
         from common import scenario as scen
 
-        sc = scen.load(scenario).with_overrides(**over)
-        scenario = str(out / "scenario.toml")
-        Path(scenario).write_text(scenario_toml(sc.model_dump()))
-        over = {}
-    args = [
-        sys.executable,
-        "-m",
-        "relayswarm",
-        "run",
-        "--scenario",
-        scenario,
-        "--seed",
-        str(seed),
-        "--out",
-        str(out),
-    ]
-    if "controller.c" in over:
-        args += ["--c", str(over["controller.c"])]
-    if "controller.bearing" in over:
-        args += ["--bearing", str(over["controller.bearing"])]
-    if "controller.bs2" in over:
-        args.append("--bs2" if over["controller.bs2"] else "--no-bs2")
-    if max_time is not None:
-        args += ["--max-time", str(max_time)]
-    if _radio(cond, radio) is not None:
-        args += ["--radio", str(_radio(cond, radio))]
-    for f in cond.fail:
-        args += ["--fail", f]
-    return args
+        sc = scen.load(opts.scenario).with_overrides(**over)
+        path = out / "scenario.toml"
+        path.write_text(scenario_toml(sc.model_dump()))
+        opts = dataclasses.replace(opts, scenario=str(path))
+    return [sys.executable, "-m", "relayswarm", "run", *opts.as_args(), "--out", str(out)]
 
 
 def run_one(
@@ -398,21 +392,11 @@ def run_one(
         args = _zenoh_args(cond, seed, max_time, out, radio)
         subprocess.run(args, check=True, capture_output=True, timeout=3600)
         return _with_extras(out, json.loads((out / "result.json").read_text()), cond)
-    from common import scenario as scen
     from relayswarm.inproc import BearingErrorSampler, build_episode, run_inproc
     from relayswarm.report import finish
-    from worldserver.maps import load_map
+    from relayswarm.runconfig import resolve
 
-    over = dict(cond.overrides) | {"seed": seed}
-    if max_time is not None:
-        over["max_time_s"] = max_time
-    sc = scen.load(scenario_ref(cond.scenario)).with_overrides(**over)
-    if _radio(cond, radio) is not None:
-        sc = scen.with_radio(sc, str(_radio(cond, radio)))
-    from worldserver.episode import parse_fail
-
-    failures = [parse_fail(f, sc.robots) for f in cond.fail]
-    episode = build_episode(sc, load_map(sc.map), failures)
+    episode = build_episode(*resolve(*run_options(cond, seed, max_time, radio)))
     sampler = BearingErrorSampler() if cond.bearing_error else None
     wall = run_inproc(episode, observer=sampler)
     extra = {
@@ -436,8 +420,6 @@ def _with_extras(out: Path, result: dict[str, Any], cond: Condition) -> dict[str
 
 def _concrete(cond: Condition, seed: int, max_time: float | None, out: Path) -> Condition:
     """Resolve what a condition leaves to the run: its generated floor, `central@mid`."""
-    import dataclasses
-
     over = dict(cond.overrides)
     if cond.generated:
         from worldserver import mapgen

@@ -83,7 +83,11 @@ class SimDriver:
         claim_timeout_s: float = 30.0,
         latest_only: bool = False,
         stop: threading.Event | None = None,
+        name: str | None = None,
     ) -> None:
+        # The claim's stable identity; None means this machine's host name. The world gives a
+        # returning name back the id it held, when that id is free.
+        self.name = name
         self._stop = stop  # set by SIGTERM/SIGINT: give up claiming at once, do not wait it out
         self._settings = settings
         self._run = keys.check_run_id(run_id)
@@ -156,10 +160,6 @@ class SimDriver:
         )
         self._watch_thread.start()
         return self.assignment
-
-    # The claim's stable identity: set before open(); None means this machine's host name.
-    # The world gives a returning name back the id it held, when that id is free.
-    name: str | None = None
 
     def _claim(self) -> Claim:
         """Robot K's own claim key when the id is known, else the any-id key (insecure runs)."""
