@@ -166,7 +166,9 @@ def _meta(name: str) -> tuple[Any, ...]:
 def _decl(name: str) -> str:
     """The option's declaration as typer reads it: '--max-time', '--bs2/--no-bs2'."""
     option = next(m for m in _meta(name) if isinstance(m, typer.models.OptionInfo))
-    return (option.param_decls or (f"--{name.replace('_', '-')}",))[0]
+    # in Annotated, typer keeps the first declaration where a default would go
+    decls = [d for d in (option.default, *(option.param_decls or ())) if isinstance(d, str)]
+    return decls[0] if decls else f"--{name.replace('_', '-')}"
 
 
 def _flag(name: str) -> str:
