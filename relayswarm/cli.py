@@ -12,6 +12,8 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from datetime import datetime
 from enum import StrEnum
 from pathlib import Path
@@ -289,6 +291,37 @@ def _run_inproc(sc, world_map, failures, out_dir: Path, watch=None) -> dict:
     )
 
 
+ExpectOpt = Annotated[
+    int | None,
+    typer.Option(
+        min=1, help="robots to wait for before tick 0 (default: all, or all alive on --resume)"
+    ),
+]
+WorldOutOpt = Annotated[
+    Path | None,
+    typer.Option(
+        help="where result.json, final.png and checkpoint.json go (default: a new folder "
+        "under ./runs/)"
+    ),
+]
+CheckpointEveryOpt = Annotated[
+    float,
+    typer.Option(
+        "--checkpoint-every",
+        min=0.0,
+        help="simulated seconds between checkpoints in OUT/checkpoint.json (0: none)",
+    ),
+]
+ResumeOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--resume",
+        help="continue the run whose checkpoint.json is in DIR (scenario, map, run id and "
+        "pending --fail from it; --out defaults to DIR)",
+    ),
+]
+
+
 @app.command()
 @scenario_options(
     scenario=(Annotated[str | None, typer.Option(help=f"{SCENARIOS_HELP} (default office)")], None)
@@ -302,36 +335,11 @@ def world(
     connect: ConnectOpt = None,
     zenoh_config: ZenohConfigOpt = None,
     certs: CertsOpt = None,
-    expect: Annotated[
-        int | None,
-        typer.Option(
-            min=1, help="robots to wait for before tick 0 (default: all, or all alive on --resume)"
-        ),
-    ] = None,
+    expect: ExpectOpt = None,
     wait_timeout: Annotated[float, typer.Option(help="seconds to wait for the robots")] = 120.0,
-    out: Annotated[
-        Path | None,
-        typer.Option(
-            help="where result.json, final.png and checkpoint.json go (default: a new folder "
-            "under ./runs/)"
-        ),
-    ] = None,
-    checkpoint_every: Annotated[
-        float,
-        typer.Option(
-            "--checkpoint-every",
-            min=0.0,
-            help="simulated seconds between checkpoints in OUT/checkpoint.json (0: none)",
-        ),
-    ] = 5.0,
-    resume: Annotated[
-        Path | None,
-        typer.Option(
-            "--resume",
-            help="continue the run whose checkpoint.json is in DIR (scenario, map, run id and "
-            "pending --fail from it; --out defaults to DIR)",
-        ),
-    ] = None,
+    out: WorldOutOpt = None,
+    checkpoint_every: CheckpointEveryOpt = 5.0,
+    resume: ResumeOpt = None,
 ) -> None:
     """Only the world server, for multi-host runs: robots join with `relayswarm agent`."""
     from relayswarm.lifecycle import die_with_parent
@@ -456,38 +464,62 @@ def agent(
         return
     if driver_config is not None:
         raise _usage("--driver-config goes with --driver NAME (sim takes its settings as options)")
-    from agent.drivers.sim import ClaimError, SimDriver
-    from agent.runner import run as run_agent
-    from common import keys
-    from common.zenoh_config import ZenohSettings
-
     try:
-        keys.check_run_id(run_id)
-        if name is not None and not re.fullmatch(r"[A-Za-z0-9_.:-]{1,64}", name):
-            raise ValueError(f"--name {name!r} must be 1-64 of letters, digits, '_.:-'")
-        if zenoh_mode not in ("client", "peer"):
-            raise ValueError(f"--zenoh-mode must be client or peer, got {zenoh_mode!r}")
-        tls = {}
-        if certs is not None:  # robot K's certificate; without --robot-id it decides K
-            from relayswarm import secure
-
-            robot_id, ident = secure.agent_identity(certs, robot_id)
-            secure.party_identity(certs, ident.cert.stem, listen, connect, zenoh_mode)
-            tls = secure.tls_fields(ident)
-        settings = ZenohSettings(
-            mode=zenoh_mode,
-            connect=tuple(connect or ("tcp/127.0.0.1:7447",)),  # type: ignore[arg-type]
-            listen=tuple(listen or ()),
-            gossip=False,
-            config_file=zenoh_config,
-            **tls,
+        robot_id, settings = _agent_settings(
+            robot_id, run_id, connect, listen, zenoh_config, certs, zenoh_mode, name
         )
     except ValueError as err:
         raise _usage(str(err)) from None
+    _agent_sim(settings, run_id, robot_id, claim_timeout, name)
+
+
+def _agent_settings(
+    robot_id: int | None,
+    run_id: str,
+    connect: list[str] | None,
+    listen: list[str] | None,
+    zenoh_config: Path | None,
+    certs: Path | None,
+    zenoh_mode: str,
+    name: str | None,
+) -> tuple[int | None, Any]:
+    """The sim agent's options checked, and its zenoh settings (robot K's TLS identity)."""
+    from common import keys
+    from common.zenoh_config import ZenohSettings
+
+    keys.check_run_id(run_id)
+    if name is not None and not re.fullmatch(r"[A-Za-z0-9_.:-]{1,64}", name):
+        raise ValueError(f"--name {name!r} must be 1-64 of letters, digits, '_.:-'")
+    if zenoh_mode not in ("client", "peer"):
+        raise ValueError(f"--zenoh-mode must be client or peer, got {zenoh_mode!r}")
+    tls = {}
+    if certs is not None:  # robot K's certificate; without --robot-id it decides K
+        from relayswarm import secure
+
+        robot_id, ident = secure.agent_identity(certs, robot_id)
+        secure.party_identity(certs, ident.cert.stem, listen, connect, zenoh_mode)
+        tls = secure.tls_fields(ident)
+    settings = ZenohSettings(
+        mode=zenoh_mode,  # type: ignore[arg-type]
+        connect=tuple(connect or ("tcp/127.0.0.1:7447",)),
+        listen=tuple(listen or ()),
+        gossip=False,
+        config_file=zenoh_config,
+        **tls,
+    )
+    return robot_id, settings
+
+
+def _agent_sim(
+    settings: Any, run_id: str, robot_id: int | None, claim_timeout: float, name: str | None
+) -> None:
+    """The agent program over the simulator driver until the run ends; exits with its status."""
+    from agent.drivers.sim import ClaimError, SimDriver, end_status
+    from agent.runner import run as run_agent
+
     stop = _stop_event()
     try:
-        driver = SimDriver(settings, run_id, robot_id, claim_timeout, stop=stop)
-        driver.name = name
+        driver = SimDriver(settings, run_id, robot_id, claim_timeout, stop=stop, name=name)
         stats = run_agent(driver, stop)
     except ClaimError as err:
         typer.echo(f"error: {err}", err=True)
@@ -498,8 +530,6 @@ def agent(
         f"{stats.rejected} rejected, "
         f"{driver.world_losses} world losses, {driver.reclaims} claims again"
     )
-    from agent.drivers.sim import end_status
-
     raise typer.Exit(end_status(driver.ended))
 
 
@@ -724,64 +754,86 @@ def _experiment_command(suite: str, default_runs: int) -> None:
         ] = False,
         radio: RadioOpt = None,
     ) -> None:
-        from rich.console import Console
-        from rich.progress import Progress
-
-        from relayswarm.experiment import SUITES, run_experiment, select
-
-        try:
-            conditions = select(SUITES[suite], only or ())
-            if radio is not None:
-                from common.scenario import radio_preset
-
-                radio_preset(radio)  # an unknown name: one line listing the known ones
-        except ValueError as err:
-            raise _usage(str(err)) from None
-        label = "experiment" if suite == "paper" else f"experiment-{suite}"
-        out_dir = out or _default_out(label, runs)
-        jobs = jobs or (os.cpu_count() or 1)
-        console = Console(stderr=True)
-        start = time.monotonic()
-        with Progress(console=console, disable=not console.is_terminal) as progress:
-            task = progress.add_task(label, total=runs * len(conditions))
-
-            def tick(line: str) -> None:
-                progress.advance(task)
-                if not console.is_terminal:
-                    done = int(progress.tasks[0].completed)
-                    console.print(
-                        f"[{done}/{runs * len(conditions)} {time.monotonic() - start:,.0f} s] "
-                        + line,
-                        soft_wrap=True,
-                        markup=False,
-                    )
-
-            def wall() -> str:  # what the suite cost, printed at its end even when runs failed
-                took, n = time.monotonic() - start, runs * len(conditions)
-                return f"{label}: {n} runs, {jobs} jobs, wall time {took:,.1f} s"
-
-            try:
-                run_experiment(
-                    runs,
-                    jobs,
-                    transport.value,
-                    out_dir,
-                    max_time,
-                    conditions,
-                    progress=tick,
-                    resume=resume,
-                    tabulate=SUITES[suite],
-                    radio=radio,
-                )
-            except BaseException:
-                typer.echo(wall(), err=True)
-                raise
-        typer.echo((out_dir / "results.md").read_text())
-        typer.echo(f"wrote {out_dir}/results.json, results.md and figures")
-        typer.echo(wall())
+        _run_suite(suite, runs, jobs, transport, max_time, out, tuple(only or ()), resume, radio)
 
     command.__doc__ = SUITE_HELP[suite]
     experiment_app.command(suite)(command)
+
+
+def _run_suite(
+    suite: str,
+    runs: int,
+    jobs: int,
+    transport: Transport,
+    max_time: float | None,
+    out: Path | None,
+    only: tuple[str, ...],
+    resume: bool,
+    radio: str | None,
+) -> None:
+    """`relayswarm experiment SUITE`: check, run with a progress line per run, print the table."""
+    from relayswarm.experiment import SUITES, run_experiment, select
+
+    try:
+        conditions = select(SUITES[suite], only)
+        if radio is not None:
+            from common.scenario import radio_preset
+
+            radio_preset(radio)  # an unknown name: one line listing the known ones
+    except ValueError as err:
+        raise _usage(str(err)) from None
+    label = "experiment" if suite == "paper" else f"experiment-{suite}"
+    out_dir = out or _default_out(label, runs)
+    jobs = jobs or (os.cpu_count() or 1)
+    total, start = runs * len(conditions), time.monotonic()
+
+    def wall() -> str:  # what the suite cost, printed at its end even when runs failed
+        return f"{label}: {total} runs, {jobs} jobs, wall time {time.monotonic() - start:,.1f} s"
+
+    with _progress_lines(label, total) as tick:
+        try:
+            run_experiment(
+                runs,
+                jobs,
+                transport.value,
+                out_dir,
+                max_time,
+                conditions,
+                progress=tick,
+                resume=resume,
+                tabulate=SUITES[suite],
+                radio=radio,
+            )
+        except BaseException:
+            typer.echo(wall(), err=True)
+            raise
+    typer.echo((out_dir / "results.md").read_text())
+    typer.echo(f"wrote {out_dir}/results.json, results.md and figures")
+    typer.echo(wall())
+
+
+@contextmanager
+def _progress_lines(label: str, total: int) -> Iterator[Callable[[str], None]]:
+    """A progress bar on a terminal, else one line per finished run: `[k/N T s] line`."""
+    from rich.console import Console
+    from rich.progress import Progress
+
+    console = Console(stderr=True)
+    start = time.monotonic()
+    with Progress(console=console, disable=not console.is_terminal) as progress:
+        task = progress.add_task(label, total=total)
+
+        def tick(line: str) -> None:
+            progress.advance(task)
+            if not console.is_terminal:
+                done = int(progress.tasks[0].completed)
+                console.print(
+                    f"[{done}/{total} {time.monotonic() - start:,.0f} s] " + line,
+                    soft_wrap=True,
+                    markup=False,
+                )
+
+        yield tick
 
 
 for _suite, _runs in (

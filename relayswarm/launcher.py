@@ -115,8 +115,6 @@ def run_zenoh(
     `watch`: a relayswarm.viewing Watch (``--record``/``--live``) fed from this observer's
     session with what the world and the robots publish.
     """
-    import json
-
     console = console or Console(stderr=True)
     world_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     group = ProcessGroup(out_dir / "logs")
@@ -124,13 +122,6 @@ def run_zenoh(
     feed = None
     launched_at = time.time()
     try:
-        world_net = ["--listen", world_ep]
-        for e in listen:
-            world_net += ["--listen", e]
-        for e in connect:
-            world_net += ["--connect", e]
-        agent_net = ["--connect", world_ep]
-        observer = ZenohSettings(mode="client", connect=(world_ep,))
         sec = None
         if secure:  # nobody listens but the router (a listening peer bypasses its ACL)
             from relayswarm.secure import prepare
@@ -138,6 +129,11 @@ def run_zenoh(
             sec = prepare(group, out_dir, run_id, scenario.robots, certs_dir, listen)
             world_net = agent_net = sec.party_args()
             observer = sec.observer
+        else:
+            world_net = ["--listen", world_ep, *_flags("--listen", listen)]
+            world_net += _flags("--connect", connect)
+            agent_net = ["--connect", world_ep]
+            observer = ZenohSettings(mode="client", connect=(world_ep,))
         args = [
             "world",
             *opts.as_args(),
@@ -181,21 +177,45 @@ def run_zenoh(
             feed = None
         if world.proc.returncode != 0:
             raise _world_exited(world.proc, world.log)
-        result_path = out_dir / "result.json"
-        result = json.loads(result_path.read_text())
-        result["processes"] = group.records()
-        if sec is not None:
-            result["secure"] = sec.summary()
-        from relayswarm.report import write_result
-
-        write_result(out_dir, result)
-        return result
+        return _collect(out_dir, group, sec)
     finally:
         if feed is not None:
             feed.close()
         if session is not None:
             session.close()
         group.stop_all()
+
+
+def _flags(flag: str, values: tuple[str, ...]) -> list[str]:
+    return [a for v in values for a in (flag, v)]
+
+
+def _collect(out_dir: Path, group: ProcessGroup, sec: Any) -> dict[str, Any]:
+    """The world's result.json with the processes we started (and the secure summary)."""
+    import json
+
+    from relayswarm.report import write_result
+
+    result = json.loads((out_dir / "result.json").read_text())
+    result["processes"] = group.records()
+    if sec is not None:
+        result["secure"] = sec.summary()
+    write_result(out_dir, result)
+    return result
+
+
+def _latest_state(states: queue.SimpleQueue[bytes]) -> WorldState | None:
+    """The newest world state within 0.2 s (older ones skipped), or None."""
+    try:
+        payload = states.get(timeout=0.2)
+        while True:
+            try:
+                payload = states.get_nowait()
+            except queue.Empty:
+                break
+        return decode(payload, WorldState)
+    except (queue.Empty, WireError):
+        return None
 
 
 def _follow(
@@ -225,44 +245,37 @@ def _follow(
     with Progress(*columns, console=console, disable=not interactive) as progress:
         task = progress.add_task("waiting for robots", total=sc.max_time_s, status="")
         while world.proc.poll() is None:
-            state: WorldState | None = None
-            try:
-                payload = states.get(timeout=0.2)
-                while True:
-                    try:
-                        payload = states.get_nowait()
-                    except queue.Empty:
-                        break
-                state = decode(payload, WorldState)
-            except (queue.Empty, WireError):
-                pass
+            state = _latest_state(states)
             if state is not None:
                 status = status_line(state.t, state.coverage_m2, state.connected_fraction)
                 progress.update(task, completed=state.t, description="deploying", status=status)
                 if not interactive and time.monotonic() - last_print > 10.0:
                     console.print(status)
                     last_print = time.monotonic()
-            if state is not None:
                 started = True
                 ended = ended or state.finished
                 dead = {r.id for r in state.robots if not r.alive} & failed
                 for c in group.children:
                     if c.role == "agent" and c.robot_id in dead and c.proc.poll() is None:
                         c.proc.kill()
-            for c in group.children:
-                if c.role == "agent" and c.proc.poll() is not None and not started:
-                    raise RunFailed(
-                        f"robot {c.robot_id}'s process exited before the run began "
-                        f"(status {c.proc.returncode}):\n{_tail(c.log)}"
-                    )
-                if (
-                    c.role == "agent"
-                    and c.proc.poll() is not None
-                    and c.robot_id not in reported_dead
-                ):
-                    reported_dead.add(c.robot_id or 0)
-                    if not (ended and c.proc.returncode == 0):
-                        console.print(
-                            f"robot {c.robot_id}'s process exited (status {c.proc.returncode})"
-                        )
+            _check_agents(group, started, ended, reported_dead, console)
     sys.stderr.flush()
+
+
+def _check_agents(
+    group: ProcessGroup, started: bool, ended: bool, reported_dead: set[int], console: Console
+) -> None:
+    """An agent gone before tick 0 fails the run; one gone later is said once (unless it
+    ended cleanly with the run)."""
+    for c in group.children:
+        if c.role != "agent" or c.proc.poll() is None:
+            continue
+        if not started:
+            raise RunFailed(
+                f"robot {c.robot_id}'s process exited before the run began "
+                f"(status {c.proc.returncode}):\n{_tail(c.log)}"
+            )
+        if c.robot_id not in reported_dead:
+            reported_dead.add(c.robot_id or 0)
+            if not (ended and c.proc.returncode == 0):
+                console.print(f"robot {c.robot_id}'s process exited (status {c.proc.returncode})")

@@ -14,6 +14,7 @@ import json
 import os
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -118,6 +119,35 @@ def _process_start() -> float:
         return time.time()
 
 
+def _run_and_finish(
+    server: WorldServer, startup: float, out_dir: Path, interrupted: Callable[[], bool]
+) -> None:
+    """Run from tick 0 to the end, write result.json; a finished run drops its checkpoint."""
+    episode = server.episode
+    t0 = time.monotonic()
+    server.run()
+    wall = time.monotonic() - t0
+    result = finish(
+        episode,
+        out_dir,
+        {
+            "transport": "zenoh",
+            "startup_s": round(startup, 3),
+            "wall_time_s": round(wall, 3),
+            "processes": server.processes(),
+            "interrupted": interrupted(),
+        },
+    )
+    if episode.finished():
+        (out_dir / CHECKPOINT).unlink(missing_ok=True)
+    print(
+        f"finished at t={result['sim_time_s']} s, coverage {result['coverage_m2']} m²",
+        flush=True,
+    )
+    if episode.finished():  # the agents end with the run (not with a stop: it may resume)
+        server.announce_end()
+
+
 def serve(
     sc: Scenario,
     world_map: MapModel,
@@ -161,18 +191,14 @@ def serve(
     checkpoint = out_dir / CHECKPOINT
     server.checkpoint = lambda: write_checkpoint(checkpoint, sc, run_id, server)
     server.open()
-    token = server._session.liveliness().declare_token(keys.world_alive(run_id))
+    token = server.declare_alive()
     try:
         if resume is not None:
             say(f"resuming {resume.path} at t={episode.world.t:.1f} s (tick {resume.tick})")
-        print(
-            f"world {run_id!r} "
-            + (f"listening on {', '.join(settings.listen)}" if settings.listen else "")
-            + (f" connected to {', '.join(settings.connect)}" if settings.connect else "")
-            + "; "
-            f"waiting for {expect} robots",
-            flush=True,
+        where = (f"listening on {', '.join(settings.listen)}" if settings.listen else "") + (
+            f" connected to {', '.join(settings.connect)}" if settings.connect else ""
         )
+        print(f"world {run_id!r} {where}; waiting for {expect} robots", flush=True)
         try:
             server.wait_for_robots(expect, wait_timeout_s)
         except StartupError as err:
@@ -181,30 +207,7 @@ def serve(
         except KeyboardInterrupt:
             return 130
         say(f"{expect} robots present: running from t={episode.world.t:.1f} s")
-        startup = time.time() - launched_at
-        t0 = time.monotonic()
-        server.run()
-        wall = time.monotonic() - t0
-        processes = server.processes()
-        result = finish(
-            episode,
-            out_dir,
-            {
-                "transport": "zenoh",
-                "startup_s": round(startup, 3),
-                "wall_time_s": round(wall, 3),
-                "processes": processes,
-                "interrupted": stop.is_set(),
-            },
-        )
-        if episode.finished():
-            checkpoint.unlink(missing_ok=True)
-        print(
-            f"finished at t={result['sim_time_s']} s, coverage {result['coverage_m2']} m²",
-            flush=True,
-        )
-        if episode.finished():  # the agents end with the run (not with a stop: it may resume)
-            server.announce_end()
+        _run_and_finish(server, time.time() - launched_at, out_dir, stop.is_set)
         return 0
     finally:
         token.undeclare()

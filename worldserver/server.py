@@ -142,6 +142,10 @@ class WorldServer:
             )
         self._entities += [*self._sensor_pubs.values(), *self._control_pubs.values()]
 
+    def declare_alive(self) -> Any:
+        """The world's liveliness token (agents and the launcher wait on it); undeclare it."""
+        return self._session.liveliness().declare_token(keys.world_alive(self.run_id))
+
     def close(self) -> None:
         if self._session is None:
             return
