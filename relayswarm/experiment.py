@@ -579,11 +579,32 @@ def run_experiment(
     by_name = {c.name: c for c in (*conditions, *tabulate)}
     order = dict.fromkeys(c.name for c in (*tabulate, *conditions))  # the suite's order
     conditions = tuple(by_name[n] for n in order if n in results)
+    failed = _run_tasks(tasks, jobs, results, progress)
+    for rows in results.values():
+        rows.sort(key=lambda r: r["seed"])
+    doc = _document(runs, transport, max_time, radio, conditions, results, failed)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(doc, indent=1) + "\n")
+    if doc["conditions"]:
+        (out / "results.md").write_text(results_markdown(doc))
+        figures(doc, out)
+    if failed:
+        raise RuntimeError(f"{len(failed)} run(s) failed: " + "; ".join(failed))
+    return doc
+
+
+def _run_tasks(
+    tasks: list[tuple[Condition, int, float | None, str, Path, str | None]],
+    jobs: int,
+    results: dict[str, list[dict[str, Any]]],
+    progress: Callable[[str], None] | None,
+) -> list[str]:
+    """Run the tasks ``jobs`` at a time, adding each one's row to ``results``; the failures."""
     failed: list[str] = []
     with ProcessPoolExecutor(max_workers=jobs) as pool:
         futures = {pool.submit(_job, t): t for t in tasks}
         for fut in as_completed(futures):
-            cond, seed = futures[fut][:2]
+            cond, seed, max_time, _, run_dir, radio = futures[fut]
             try:
                 name, seed, result = fut.result()
             except Exception as err:  # one broken run must not lose the hours spent on the rest
@@ -591,22 +612,31 @@ def run_experiment(
                 if progress:
                     progress(f"FAILED {failed[-1]}")
                 continue
-            (futures[fut][4] / "condition.json").write_text(
+            (run_dir / "condition.json").write_text(
                 json.dumps(_run_key(cond, max_time, radio)) + "\n"
             )
-            row = _row(result, bool(cond.groups)) | {"seed": seed}
-            results[name].append(row)
+            results[name].append(_row(result, bool(cond.groups)) | {"seed": seed})
             if progress:
                 progress(
                     f"{name} seed {seed}: coverage {result['coverage_m2']:,.0f} m², "
                     f"connected {100 * result['connected_to_base_fraction']:.0f} % "
                     f"(sim {result['sim_time_s']:,.0f} s, wall {result['wall_time_s']:.0f} s)"
                 )
-    for rows in results.values():
-        rows.sort(key=lambda r: r["seed"])
+    return failed
+
+
+def _document(
+    runs: int,
+    transport: str,
+    max_time: float | None,
+    radio: str | None,
+    conditions: tuple[Condition, ...],
+    results: dict[str, list[dict[str, Any]]],
+    failed: list[str],
+) -> dict[str, Any]:
+    """results.json: the settings, and per condition with runs its summary and its rows."""
     done = tuple(c for c in conditions if results[c.name])
-    summary = {c.name: summarise(results[c.name]) for c in done}
-    doc = {
+    doc: dict[str, Any] = {
         "runs_per_condition": runs,
         "transport": transport,
         "max_time_s": max_time,
@@ -616,7 +646,7 @@ def run_experiment(
                 "scenario": c.scenario,
                 "overrides": c.overrides,
                 "paper": c.paper,
-                "summary": summary[c.name],
+                "summary": summarise(results[c.name]),
                 "runs": results[c.name],
             }
             | ({"groups": list(c.groups)} if c.groups else {})
@@ -625,13 +655,6 @@ def run_experiment(
     }
     if failed:
         doc["failed_runs"] = failed
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps(doc, indent=1) + "\n")
-    if done:
-        (out / "results.md").write_text(results_markdown(doc))
-        figures(doc, out)
-    if failed:
-        raise RuntimeError(f"{len(failed)} run(s) failed: " + "; ".join(failed))
     return doc
 
 
@@ -700,13 +723,8 @@ def _paper_table(conditions: dict[str, Any]) -> list[str]:
     return lines
 
 
-def _group_table(conditions: dict[str, Any]) -> list[str]:
-    """One ablation: a row per condition, the paper's figure beside ours where it has one."""
-    summaries = [c["summary"] for c in conditions.values()]
-    bearings = any("bearing_error_median_deg" in s for s in summaries)
-    signal = any("signal_coverage_fraction" in s for s in summaries)
-    vs_paper = any("coverage_m2" in c["paper"] for c in conditions.values())
-    head = [
+def _group_head(vs_paper: bool, signal: bool, bearings: bool) -> list[str]:
+    return [
         "condition",
         "runs",
         "coverage m²",
@@ -721,6 +739,15 @@ def _group_table(conditions: dict[str, Any]) -> list[str]:
         "deploy time (s)",
         *(["bearing error median / p90 (°)"] if bearings else []),
     ]
+
+
+def _group_table(conditions: dict[str, Any]) -> list[str]:
+    """One ablation: a row per condition, the paper's figure beside ours where it has one."""
+    summaries = [c["summary"] for c in conditions.values()]
+    bearings = any("bearing_error_median_deg" in s for s in summaries)
+    signal = any("signal_coverage_fraction" in s for s in summaries)
+    vs_paper = any("coverage_m2" in c["paper"] for c in conditions.values())
+    head = _group_head(vs_paper, signal, bearings)
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, cond in conditions.items():
         s, paper, n = cond["summary"], cond["paper"], cond["summary"]["runs"]
@@ -852,49 +879,13 @@ def figures(doc: dict[str, Any], out: Path) -> None:
 
     conds = doc["conditions"]
     groups = _groups(doc)
-    if groups:  # one panel per table, split where it mixes floors (%) and open space (m²)
-        panels = {}
-        for title, names in groups.items():
-            parts = [[n for n in names if _has_floor(conds[n]) == floor] for floor in (False, True)]
-            for part in (p for p in parts if p):
-                scenarios = ", ".join(dict.fromkeys(conds[n]["scenario"] for n in part))
-                panels[f"{title}: {scenarios}" if len(part) < len(names) else title] = part
-    else:  # the paper suite: obstacle-free and office side by side
-        opens = [n for n in conds if n.startswith("open")]
-        panels = {"obstacle-free": opens, "office": [n for n in conds if n not in opens]}
-    panels = {t: names for t, names in panels.items() if names}
-    cols = min(2, len(panels))
-    rows = math.ceil(len(panels) / cols)
+    panels = _panels(conds, groups)
     for column, filename in ((1, "coverage_over_time.png"), (2, "connected_over_time.png")):
         if column == 2 and not groups:
             break
-        fig, axes = plt.subplots(rows, cols, figsize=(6 * cols, 4.2 * rows), dpi=110, squeeze=False)
-        for ax, (title, names) in zip(axes.ravel(), panels.items(), strict=False):
-            fraction = bool(groups) and all(_has_floor(conds[n]) for n in names)
-            for name in names:
-                t, y = _mean_series(conds[name], bool(groups), fraction, column)
-                if column == 2 and len(y) > SMOOTH_S:  # links come and go: show the trend
-                    y = np.convolve(y, np.ones(SMOOTH_S) / SMOOTH_S, mode="valid")
-                    t = t[SMOOTH_S - 1 :]
-                ax.plot(t, 100 * y if fraction or column == 2 else y, label=name)
-            ax.set_xlabel("simulated time (s)")
-            if column == 2:
-                ax.set_ylabel(f"routers connected to the base (%, {SMOOTH_S} s running mean)")
-            elif fraction:
-                ax.set_ylabel("coverage (% of floor, mean over seeds)")
-            else:
-                ax.set_ylabel("coverage (m², mean over seeds)")
-            if groups:
-                ax.set_title(title, fontsize=9)
-            else:
-                ax.set_title(f"coverage over time, {title}")
-            ax.legend(fontsize=7 if groups else 8)
-        for ax in axes.ravel()[len(panels) :]:
-            ax.set_visible(False)
-        fig.tight_layout()
+        fig = _over_time(plt, conds, panels, bool(groups), column)
         fig.savefig(out / filename)
         plt.close(fig)
-
     if not groups:
         opens = [n for n in conds if n.startswith("open")]
         if opens:
@@ -909,21 +900,76 @@ def figures(doc: dict[str, Any], out: Path) -> None:
     for title, names in groups.items():
         if not all("controller.c" in conds[n]["overrides"] for n in names) or len(names) < 2:
             continue
-        series: dict[str, list[str]] = {}
-        for n in names:
-            series.setdefault(re.sub(r"\s*c=\d+", "", n), []).append(n)
-        fig, axes2 = plt.subplots(1, 2, figsize=(11, 4), dpi=110)
-        for ax, metric, label in (
-            (axes2[0], "coverage_m2", "coverage (m²)"),
-            (axes2[1], "min_degree", "minimum connections per robot"),
-        ):
-            _plot_vs_c(ax, series, conds, metric, "o-")
-            ax.set_ylabel(label)
-            ax.legend(fontsize=8)
-        fig.suptitle(title, fontsize=10)
-        fig.tight_layout()
+        fig = _c_trend(plt, conds, title, names)
         fig.savefig(out / f"c_trend_{_slug(title.split(' (')[0])}.png")
         plt.close(fig)
+
+
+def _panels(conds: dict[str, Any], groups: dict[str, list[str]]) -> dict[str, list[str]]:
+    """Panel title -> its conditions: one per table, split where it mixes floors (%) and open
+    space (m²); the paper suite: obstacle-free and office side by side."""
+    if groups:
+        panels = {}
+        for title, names in groups.items():
+            parts = [[n for n in names if _has_floor(conds[n]) == floor] for floor in (False, True)]
+            for part in (p for p in parts if p):
+                scenarios = ", ".join(dict.fromkeys(conds[n]["scenario"] for n in part))
+                panels[f"{title}: {scenarios}" if len(part) < len(names) else title] = part
+    else:
+        opens = [n for n in conds if n.startswith("open")]
+        panels = {"obstacle-free": opens, "office": [n for n in conds if n not in opens]}
+    return {t: names for t, names in panels.items() if names}
+
+
+def _over_time(
+    plt: Any, conds: dict[str, Any], panels: dict[str, list[str]], grouped: bool, column: int
+) -> Any:
+    """The figure of coverage (column 1) or connected fraction (column 2) over time."""
+    cols = min(2, len(panels))
+    rows = math.ceil(len(panels) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(6 * cols, 4.2 * rows), dpi=110, squeeze=False)
+    for ax, (title, names) in zip(axes.ravel(), panels.items(), strict=False):
+        fraction = grouped and all(_has_floor(conds[n]) for n in names)
+        for name in names:
+            t, y = _mean_series(conds[name], grouped, fraction, column)
+            if column == 2 and len(y) > SMOOTH_S:  # links come and go: show the trend
+                y = np.convolve(y, np.ones(SMOOTH_S) / SMOOTH_S, mode="valid")
+                t = t[SMOOTH_S - 1 :]
+            ax.plot(t, 100 * y if fraction or column == 2 else y, label=name)
+        ax.set_xlabel("simulated time (s)")
+        if column == 2:
+            ax.set_ylabel(f"routers connected to the base (%, {SMOOTH_S} s running mean)")
+        elif fraction:
+            ax.set_ylabel("coverage (% of floor, mean over seeds)")
+        else:
+            ax.set_ylabel("coverage (m², mean over seeds)")
+        if grouped:
+            ax.set_title(title, fontsize=9)
+        else:
+            ax.set_title(f"coverage over time, {title}")
+        ax.legend(fontsize=7 if grouped else 8)
+    for ax in axes.ravel()[len(panels) :]:
+        ax.set_visible(False)
+    fig.tight_layout()
+    return fig
+
+
+def _c_trend(plt: Any, conds: dict[str, Any], title: str, names: list[str]) -> Any:
+    """Coverage and minimum connections against c, one line per reading of the table."""
+    series: dict[str, list[str]] = {}
+    for n in names:
+        series.setdefault(re.sub(r"\s*c=\d+", "", n), []).append(n)
+    fig, axes2 = plt.subplots(1, 2, figsize=(11, 4), dpi=110)
+    for ax, metric, label in (
+        (axes2[0], "coverage_m2", "coverage (m²)"),
+        (axes2[1], "min_degree", "minimum connections per robot"),
+    ):
+        _plot_vs_c(ax, series, conds, metric, "o-")
+        ax.set_ylabel(label)
+        ax.legend(fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
 
 
 def _plot_vs_c(

@@ -32,10 +32,11 @@ from common.scenario import Scenario
 from common.zenoh_config import ZenohSettings, free_tcp_port
 from relayswarm.errors import RunFailed
 from relayswarm.lifecycle import LAUNCHED_AT_ENV
+from relayswarm.options import RunOptions
 from relayswarm.processes import ProcessGroup
 from relayswarm.report import status_line
-from relayswarm.runconfig import RunOptions
 from relayswarm.spawner import SpawnerFailed
+from worldserver.episode import parse_fail
 
 __all__ = ["SPAWNER_ENV", "run_zenoh"]
 SPAWNER_ENV = "RELAYSWARM_SPAWNER"  # "0": one fresh interpreter per agent, no spawner
@@ -110,65 +111,37 @@ def run_zenoh(
     certs_dir: Path | None = None,
     watch: Any = None,
 ) -> dict[str, Any]:
-    """The whole run; `secure`: every session a mutual-TLS client of an ACL router instead.
-
-    `watch`: a relayswarm.viewing Watch (``--record``/``--live``) fed from this observer's
-    session with what the world and the robots publish.
-    """
+    """The whole run; `secure`: every session a mutual-TLS client of an ACL router instead;
+    `watch`: a relayswarm.viewing Watch (--record/--live) fed from this observer's session."""
     console = console or Console(stderr=True)
-    world_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     group = ProcessGroup(out_dir / "logs")
     session = None
     feed = None
     launched_at = time.time()
     try:
-        sec = None
         if secure:  # nobody listens but the router (a listening peer bypasses its ACL)
             from relayswarm.secure import prepare
 
             sec = prepare(group, out_dir, run_id, scenario.robots, certs_dir, listen)
-            world_net = agent_net = sec.party_args()
-            observer = sec.observer
+            world_net, agent_net, observer = sec.party_args(), sec.party_args(), sec.observer
         else:
+            sec, world_ep = None, f"tcp/127.0.0.1:{free_tcp_port()}"
             world_net = ["--listen", world_ep, *_flags("--listen", listen)]
             world_net += _flags("--connect", connect)
             agent_net = ["--connect", world_ep]
             observer = ZenohSettings(mode="client", connect=(world_ep,))
-        args = [
-            "world",
-            *opts.as_args(),
-            "--run-id",
-            run_id,
-            *world_net,
-            "--expect",
-            str(scenario.robots),
-            "--out",
-            str(out_dir),
-        ]
-        world = group.spawn("world", None, args, env={LAUNCHED_AT_ENV: repr(launched_at)})
-        if use_spawner():
-            group.start_spawner()  # loads while the world starts
+        world = _spawn_world(group, opts, run_id, world_net, scenario.robots, out_dir, launched_at)
         session = _open_client(observer, world.proc, world.log)
         _wait_world_token(session, run_id, world.proc, world.log)
         if watch is not None:
             from relayswarm.viewing.feed import ZenohFeed
 
             feed = ZenohFeed(session, run_id, watch)
-        jobs = [
-            (rid, ["agent", "--run-id", run_id, *agent_net, "--robot-id", str(rid)])
-            for rid in range(1, scenario.robots + 1)
-        ]
-        try:
-            group.spawn_agents(jobs)
-        except SpawnerFailed as err:
-            raise RunFailed(str(err)) from None
-        group.close_spawner()  # the agents are ours: it has nothing left to do
+        _spawn_agents(group, run_id, agent_net, scenario.robots)
         states: queue.SimpleQueue[bytes] = queue.SimpleQueue()
         sub = session.declare_subscriber(
             keys.world_state(run_id), lambda s: states.put(s.payload.to_bytes())
         )
-        from relayswarm.runconfig import parse_fail
-
         failed = frozenset(parse_fail(f, scenario.robots).robot_id for f in opts.fail)
         _follow(world, group, states, scenario, console, failed)
         sub.undeclare()
@@ -184,6 +157,37 @@ def run_zenoh(
         if session is not None:
             session.close()
         group.stop_all()
+
+
+def _spawn_world(
+    group: ProcessGroup,
+    opts: RunOptions,
+    run_id: str,
+    world_net: list[str],
+    robots: int,
+    out_dir: Path,
+    launched_at: float,
+) -> Any:
+    """`relayswarm world` with the run's options; the spawner starts loading meanwhile."""
+    args = ["world", *opts.as_args(), "--run-id", run_id, *world_net]
+    args += ["--expect", str(robots), "--out", str(out_dir)]
+    world = group.spawn("world", None, args, env={LAUNCHED_AT_ENV: repr(launched_at)})
+    if use_spawner():
+        group.start_spawner()  # loads while the world starts
+    return world
+
+
+def _spawn_agents(group: ProcessGroup, run_id: str, agent_net: list[str], robots: int) -> None:
+    """`relayswarm agent --robot-id K` for K = 1..robots, forked by the spawner if it runs."""
+    jobs = [
+        (rid, ["agent", "--run-id", run_id, *agent_net, "--robot-id", str(rid)])
+        for rid in range(1, robots + 1)
+    ]
+    try:
+        group.spawn_agents(jobs)
+    except SpawnerFailed as err:
+        raise RunFailed(str(err)) from None
+    group.close_spawner()  # the agents are ours: it has nothing left to do
 
 
 def _flags(flag: str, values: tuple[str, ...]) -> list[str]:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -60,6 +60,27 @@ def plot_final(
         ax.add_patch(
             MplPolygon(np.asarray(solid.footprint.exterior.coords), fc=colour, ec=colour, lw=0.5)
         )
+    _draw_robots(ax, positions, alive, links, behaviour_sets)
+    ax.set_xlim(xmin, xmax)
+    ax.set_ylim(ymin, ymax)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title, fontsize=10)
+    ax.legend(loc="upper right", fontsize=8, framealpha=0.8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _draw_robots(
+    ax: Any,
+    positions: np.ndarray,
+    alive: np.ndarray,
+    links: np.ndarray,
+    behaviour_sets: Mapping[int, str],
+) -> None:
+    """Links, the ground station and each router coloured by its behaviour set."""
     ii, jj = np.nonzero(np.triu(links, 1))
     for i, j in zip(ii, jj, strict=True):
         ax.plot(*positions[[i, j]].T, color="tab:purple", lw=0.7, alpha=0.6)
@@ -81,16 +102,6 @@ def plot_final(
                 mec="white",
                 mew=0.5,
             )
-    ax.set_xlim(xmin, xmax)
-    ax.set_ylim(ymin, ymax)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_title(title, fontsize=10)
-    ax.legend(loc="upper right", fontsize=8, framealpha=0.8)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
 
 
 def draw_signal(ax, signal: SignalMap, label: str = "best connected router") -> None:

@@ -172,8 +172,11 @@ class Fit:
         )
 
 
-def fit_survey(s: Survey, walls: np.ndarray | None, seed: int = 0) -> Fit:
-    """Every figure of the model from one survey (see the module docstring)."""
+def _fit_path_loss(
+    s: Survey, walls: np.ndarray | None, seed: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Least squares of P(1 m), the exponent (and dB per wall): design, coefficients, their
+    errors (the larger of the covariance and an AP bootstrap), residuals."""
     d = np.hypot(*(s.point - s.ap).T)
     cols = [np.ones(len(s)), -10.0 * np.log10(d)]
     if walls is not None and walls.any():
@@ -199,6 +202,12 @@ def fit_survey(s: Survey, walls: np.ndarray | None, seed: int = 0) -> Fit:
             sw = np.sqrt(draws[ap_of_row].astype(float))
             coefs.append(np.linalg.lstsq(a * sw[:, None], s.rssi * sw, rcond=None)[0])
         err = np.maximum(err, np.std(coefs, axis=0))
+    return a, coef, err, resid
+
+
+def fit_survey(s: Survey, walls: np.ndarray | None, seed: int = 0) -> Fit:
+    """Every figure of the model from one survey (see the module docstring)."""
+    a, coef, err, resid = _fit_path_loss(s, walls, seed)
 
     # per (point, AP) link: mean residual, sample count, within spread
     key = np.column_stack([s.point, s.ap])

@@ -176,12 +176,7 @@ def serve(
         print(f"error: {err}", flush=True)
         return 2
     server = WorldServer(
-        episode,
-        run_id,
-        settings,
-        stop_requested=stop.is_set,
-        checkpoint_every_s=checkpoint_every_s,
-        log=say,
+        episode, run_id, settings, stop.is_set, checkpoint_every_s=checkpoint_every_s, log=say
     )
     if resume is not None:
         server.restore(resume.state)

@@ -71,3 +71,33 @@ def test_the_checker_sees_a_cycle_through_a_function_level_import() -> None:
     graph = import_graph()
     graph.add_edge("relayswarm.errors", "relayswarm.cli")  # as if errors imported the CLI
     assert any(len(c) > 1 for c in nx.strongly_connected_components(graph))
+
+
+MAX_FUNCTION_LINES = 60
+
+
+def long_functions(tree: ast.AST, limit: int = MAX_FUNCTION_LINES) -> list[tuple[str, int]]:
+    """(name, lines) of every function (methods and nested ones too) longer than ``limit``."""
+    return [
+        (n.name, n.end_lineno - n.lineno + 1)
+        for n in ast.walk(tree)
+        if isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef)
+        and n.end_lineno is not None
+        and n.end_lineno - n.lineno + 1 > limit
+    ]
+
+
+def test_no_function_in_the_launcher_package_is_over_60_lines() -> None:
+    found = {
+        f"{path.relative_to(ROOT)}:{name}": lines
+        for path in sorted((ROOT / "relayswarm").rglob("*.py"))
+        for name, lines in long_functions(ast.parse(path.read_text(), str(path)))
+    }
+    assert found == {}, f"functions over {MAX_FUNCTION_LINES} lines: {found}"
+
+
+def test_the_length_check_sees_a_long_method() -> None:
+    body = "\n".join(f"        x{k} = {k}" for k in range(60))
+    tree = ast.parse(f"class A:\n    def m(self):\n{body}\n")
+    assert long_functions(tree) == [("m", 61)]
+    assert long_functions(tree, 61) == []

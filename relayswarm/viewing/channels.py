@@ -271,66 +271,86 @@ class Scene:
     def log_state(self, state: WorldState) -> None:
         if state.map is not None and self.map_view is None:
             self.log_map(state.map, state.t)
-        t, stamp, when = state.t, _stamp(state.t), ns(state.t)
+        stamp, when = _stamp(state.t), ns(state.t)
         self._positions = {r.id: (r.x, r.y, r.theta) for r in state.robots}
         reach = set(state.reach or ())
         known = state.reach is not None
-        entities = []
-        for r in state.robots:
-            bs = self.set_of(r.id, r.alive)
-            connected = r.alive and (r.id in reach or not known)
-            cyl = [
+        entities = [
+            self._robot_entity(r, stamp, r.alive and (r.id in reach or not known))
+            for r in state.robots
+        ]
+        self.robots.log(SceneUpdate(entities=entities), log_time=when)
+        self._log_links(state, stamp, when)
+        deg = list(degrees(state).values())
+        alive = sum(r.alive for r in state.robots)
+        self.metrics.log(
+            {
+                "t": state.t,
+                "tick": state.tick,
+                "coverage_m2": state.coverage_m2,
+                "connected_fraction": state.connected_fraction,
+                "min_degree": min(deg) if deg else 0,
+                "mean_degree": round(sum(deg) / len(deg), 4) if deg else 0.0,
+                "links": len(state.links or ()),
+                "alive": alive,
+            },
+            log_time=when,
+        )
+        self.state_json.log(state_json(state, self.behaviour_sets), log_time=when)
+
+    def _robot_entity(self, r: Any, stamp: Any, connected: bool) -> SceneEntity:
+        """One robot: a cylinder in its set's colour (a red ring when cut off), heading, id."""
+        bs = self.set_of(r.id, r.alive)
+        cyl = [
+            CylinderPrimitive(
+                pose=_pose(r.x, r.y, 0.1, r.theta),
+                size=Vector3(x=ROBOT_DIAMETER_M, y=ROBOT_DIAMETER_M, z=0.2),
+                color=_colour(SET_COLOURS[bs]),
+            )
+        ]
+        if r.alive and not connected:
+            ring = ROBOT_DIAMETER_M * 1.6
+            cyl.append(
                 CylinderPrimitive(
-                    pose=_pose(r.x, r.y, 0.1, r.theta),
-                    size=Vector3(x=ROBOT_DIAMETER_M, y=ROBOT_DIAMETER_M, z=0.2),
-                    color=_colour(SET_COLOURS[bs]),
-                )
-            ]
-            if r.alive and not connected:
-                ring = ROBOT_DIAMETER_M * 1.6
-                cyl.append(
-                    CylinderPrimitive(
-                        pose=_pose(r.x, r.y, 0.05),
-                        size=Vector3(x=ring, y=ring, z=0.1),
-                        color=_colour((1.0, 0.0, 0.0), 0.5),
-                    )
-                )
-            entities.append(
-                SceneEntity(
-                    timestamp=stamp,
-                    frame_id=FRAME,
-                    id=f"robot/{r.id}",
-                    cylinders=cyl,
-                    arrows=[
-                        ArrowPrimitive(
-                            pose=_pose(r.x, r.y, 0.25, r.theta),
-                            shaft_length=0.6,
-                            shaft_diameter=0.1,
-                            head_length=0.3,
-                            head_diameter=0.25,
-                            color=_colour((1.0, 1.0, 1.0)),
-                        )
-                    ],
-                    texts=[
-                        TextPrimitive(
-                            pose=_pose(r.x, r.y, 0.8),
-                            billboard=True,
-                            font_size=12.0,
-                            scale_invariant=True,
-                            color=_colour((0.0, 0.0, 0.0)),
-                            text=str(r.id),
-                        )
-                    ],
-                    metadata=[
-                        foxglove.messages.KeyValuePair(key="alive", value=str(r.alive).lower()),
-                        foxglove.messages.KeyValuePair(key="behaviour_set", value=bs),
-                        foxglove.messages.KeyValuePair(
-                            key="connected", value=str(connected).lower()
-                        ),
-                    ],
+                    pose=_pose(r.x, r.y, 0.05),
+                    size=Vector3(x=ring, y=ring, z=0.1),
+                    color=_colour((1.0, 0.0, 0.0), 0.5),
                 )
             )
-        self.robots.log(SceneUpdate(entities=entities), log_time=when)
+        return SceneEntity(
+            timestamp=stamp,
+            frame_id=FRAME,
+            id=f"robot/{r.id}",
+            cylinders=cyl,
+            arrows=[
+                ArrowPrimitive(
+                    pose=_pose(r.x, r.y, 0.25, r.theta),
+                    shaft_length=0.6,
+                    shaft_diameter=0.1,
+                    head_length=0.3,
+                    head_diameter=0.25,
+                    color=_colour((1.0, 1.0, 1.0)),
+                )
+            ],
+            texts=[
+                TextPrimitive(
+                    pose=_pose(r.x, r.y, 0.8),
+                    billboard=True,
+                    font_size=12.0,
+                    scale_invariant=True,
+                    color=_colour((0.0, 0.0, 0.0)),
+                    text=str(r.id),
+                )
+            ],
+            metadata=[
+                foxglove.messages.KeyValuePair(key="alive", value=str(r.alive).lower()),
+                foxglove.messages.KeyValuePair(key="behaviour_set", value=bs),
+                foxglove.messages.KeyValuePair(key="connected", value=str(connected).lower()),
+            ],
+        )
+
+    def _log_links(self, state: WorldState, stamp: Any, when: int) -> None:
+        """Every link as a line coloured by its RSSI."""
         nodes = {r.id: (r.x, r.y) for r in state.robots}
         if self.base is not None:
             nodes[0] = self.base
@@ -354,22 +374,6 @@ class Scene:
             ),
             log_time=when,
         )
-        deg = list(degrees(state).values())
-        alive = sum(r.alive for r in state.robots)
-        self.metrics.log(
-            {
-                "t": t,
-                "tick": state.tick,
-                "coverage_m2": state.coverage_m2,
-                "connected_fraction": state.connected_fraction,
-                "min_degree": min(deg) if deg else 0,
-                "mean_degree": round(sum(deg) / len(deg), 4) if deg else 0.0,
-                "links": len(state.links or ()),
-                "alive": alive,
-            },
-            log_time=when,
-        )
-        self.state_json.log(state_json(state, self.behaviour_sets), log_time=when)
 
 
 def state_json(state: WorldState, behaviour_sets: Mapping[int, str]) -> dict[str, Any]:

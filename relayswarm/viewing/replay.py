@@ -82,18 +82,10 @@ def _patch(rings: list[list[list[float]]], **kw: Any) -> Any:
     return PathPatch(MplPath(verts, codes), **kw)
 
 
-def render(
-    recording: Path,
-    out: Path,
-    speed: float = 100.0,
-    t_from: float | None = None,
-    t_to: float | None = None,
-    fps: int = 10,
-    width_in: float = 8.0,
-) -> int:
-    """Write the animation; the number of frames."""
-    writer = _writer(out, fps)
-    world_map, states = read_recording(recording)
+def _frames(
+    states: list[dict[str, Any]], speed: float, t_from: float | None, t_to: float | None, fps: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The frames' simulated times and, for each, the recorded state it shows."""
     first, last = states[0]["t"], states[-1]["t"]
     t0 = first if t_from is None else t_from
     t1 = last if t_to is None else t_to
@@ -104,14 +96,14 @@ def render(
     times = frame_times(t0, t1, speed, fps)
     state_t = np.array([s["t"] for s in states])
     index = np.clip(np.searchsorted(state_t, times + 1e-9, side="right") - 1, 0, len(states) - 1)
+    return times, index
 
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib import animation
-    from matplotlib.collections import LineCollection
-
+def _figure(
+    plt: Any, world_map: dict[str, Any] | None, states: list[dict[str, Any]], width_in: float
+) -> tuple[Any, Any, tuple[float, float] | None]:
+    """The figure and axes sized to the map (or the robots' extent), the map and the legend
+    drawn; the base."""
     xs = [r["x"] for s in states for r in s["robots"]]
     ys = [r["y"] for s in states for r in s["robots"]]
     if world_map is not None and world_map.get("boundary"):
@@ -138,16 +130,41 @@ def render(
         ax.add_patch(_patch([world_map["spawn"]], fill=False, ec="tab:green", lw=0.8, ls="--"))
         base = tuple(world_map["base"])
         ax.plot(*base, marker="s", ms=7, color="black", ls="none")
-    links = LineCollection([], linewidths=1.0, alpha=0.9, zorder=2)
-    ax.add_collection(links)
-    cut = ax.scatter([], [], s=110, facecolors="none", edgecolors="red", linewidths=1.2, zorder=3)
-    robots = ax.scatter([], [], s=28, zorder=4, edgecolors="white", linewidths=0.4)
-    label = fig.text(0.01, 0.99, "", va="top", ha="left", fontsize=9, family="monospace")
     handles = [
         ax.plot([], [], "o", color=colour, label=name, ls="none", ms=5)[0]
         for name, colour in SET_COLOURS.items()
     ]
     fig.legend(handles=handles, loc="upper right", fontsize=8, ncol=4, frameon=False)
+    return fig, ax, base
+
+
+def render(
+    recording: Path,
+    out: Path,
+    speed: float = 100.0,
+    t_from: float | None = None,
+    t_to: float | None = None,
+    fps: int = 10,
+    width_in: float = 8.0,
+) -> int:
+    """Write the animation; the number of frames."""
+    writer = _writer(out, fps)
+    world_map, states = read_recording(recording)
+    times, index = _frames(states, speed, t_from, t_to, fps)
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib import animation
+    from matplotlib.collections import LineCollection
+
+    fig, ax, base = _figure(plt, world_map, states, width_in)
+    links = LineCollection([], linewidths=1.0, alpha=0.9, zorder=2)
+    ax.add_collection(links)
+    cut = ax.scatter([], [], s=110, facecolors="none", edgecolors="red", linewidths=1.2, zorder=3)
+    robots = ax.scatter([], [], s=28, zorder=4, edgecolors="white", linewidths=0.4)
+    label = fig.text(0.01, 0.99, "", va="top", ha="left", fontsize=9, family="monospace")
 
     def draw(k: int) -> Any:
         s = states[index[k]]
