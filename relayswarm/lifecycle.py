@@ -7,7 +7,6 @@ parent dies (PR_SET_PDEATHSIG), so even a SIGKILLed launcher leaves no orphans.
 
 from __future__ import annotations
 
-import contextlib
 import ctypes
 import math
 import os
@@ -66,25 +65,24 @@ def launched_at() -> float | None:
 
 
 def install_signal_handlers(stop: threading.Event) -> None:
-    """SIGINT and SIGTERM set ``stop``, by way of a pipe and a thread.
+    """SIGINT and SIGTERM set ``stop``, by way of ``signal.set_wakeup_fd`` and a thread.
 
     A handler that set the Event itself could deadlock: Python runs it between two bytecodes of
     the main thread, which may hold the Event's lock just then. A world SIGTERMed twice in
-    quick succession hung inside ``Event.set()`` called from the first signal's handler.
-    Writing a byte to a pipe takes no lock, and the relay thread sets the Event.
+    quick succession hung inside ``Event.set()`` called from the first signal's handler. The
+    interpreter's C-level handler writes the signal number to the wakeup fd, taking no lock,
+    and the relay thread sets the Event. Call from the main thread (as signal.signal wants).
     """
     wake_r, wake_w = os.pipe()
     os.set_blocking(wake_w, False)
+    stopping = {signal.SIGINT, signal.SIGTERM}
 
     def relay() -> None:
-        os.read(wake_r, 1)
+        while os.read(wake_r, 1)[0] not in stopping:  # another handled signal: not a stop
+            pass
         stop.set()
 
     threading.Thread(target=relay, name="signal-relay", daemon=True).start()
-
-    def handler(signum: int, frame: object) -> None:
-        with contextlib.suppress(BlockingIOError):  # a byte is already waiting: enough
-            os.write(wake_w, b"\0")
-
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
+    signal.set_wakeup_fd(wake_w, warn_on_full_buffer=False)
+    for signum in stopping:
+        signal.signal(signum, lambda signum, frame: None)  # the wakeup fd does the work

@@ -313,7 +313,7 @@ def _usage(message: str) -> typer.Exit:
 @radio_app.command("fit")
 def fit_command(
     survey: Annotated[Path, typer.Argument(help="CSV: x,y,ap_x,ap_y,rssi_dbm[,ap,sample,los]")],
-    map: Annotated[
+    map_ref: Annotated[
         str | None, typer.Option("--map", help="count the walls each link crosses (GeoJSON)")
     ] = None,
     out: Annotated[
@@ -325,7 +325,7 @@ def fit_command(
 
     try:
         s = read_survey(survey)
-        walls = walls_crossed(s.point, s.ap, map) if map is not None else None
+        walls = walls_crossed(s.point, s.ap, map_ref) if map_ref is not None else None
         result = fit_survey(s, walls)
     except SurveyError as err:
         raise _usage(str(err)) from None
@@ -355,7 +355,7 @@ def _parse_at(at: str) -> tuple[float, float]:
 
 @radio_app.command("show")
 def show_command(
-    map: Annotated[str, typer.Option("--map", help="a built-in map name or a GeoJSON file")],
+    map_ref: Annotated[str, typer.Option("--map", help="a built-in map name or a GeoJSON file")],
     radio: Annotated[str, typer.Option("--radio", help="the channel preset")] = "kind",
     at: Annotated[str, typer.Option("--at", help="X,Y of the transmitter, metres")] = "",
     seed: Annotated[int, typer.Option(min=0, max=2**32 - 1, help="the run seed")] = 1,
@@ -368,7 +368,7 @@ def show_command(
 
     try:
         x, y = _parse_at(at)
-        sc = scen.with_radio(scen.load(scenario).with_overrides(map=map, seed=seed), radio)
+        sc = scen.with_radio(scen.load(scenario).with_overrides(map=map_ref, seed=seed), radio)
         world_map = load_map(sc.map)
         if world_map.boundary is not None:
             import shapely

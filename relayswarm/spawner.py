@@ -33,6 +33,7 @@ import gc
 import json
 import os
 import queue
+import select
 import signal
 import subprocess
 import sys
@@ -237,13 +238,20 @@ class ForkedProcess:
         return self.returncode
 
     def wait(self, timeout: float | None = None) -> int:
+        """Block until the agent exits (its pidfd becomes readable), at most ``timeout`` s."""
         deadline = None if timeout is None else time.monotonic() + timeout
-        delay = 0.0005
         while (code := self.poll()) is None:
-            if deadline is not None and time.monotonic() >= deadline:
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
                 raise subprocess.TimeoutExpired(f"agent pid {self.pid}", timeout or 0.0)
-            time.sleep(delay)
-            delay = min(delay * 2, 0.05)
+            try:
+                fd = os.pidfd_open(self.pid)
+            except ProcessLookupError:  # reaped elsewhere: the next poll() says so
+                continue
+            try:
+                select.select([fd], [], [], left)
+            finally:
+                os.close(fd)
         return code
 
     def send_signal(self, sig: int) -> None:
