@@ -26,11 +26,22 @@ def check_endpoint(endpoint: str) -> str:
     return endpoint
 
 
+_HELD: list[socket.socket] = []  # the reservations of free_tcp_port, for this process's life
+
+
 def free_tcp_port(host: str = "127.0.0.1") -> int:
-    """A port free right now on host (for explicit loopback endpoints in runs and tests)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
+    """A port on host that stays ours for an explicit endpoint (runs and tests), race-free.
+
+    Picking a free port and closing it leaves a window in which another bind(0) or an outgoing
+    connection can take it. Instead the socket stays bound, not listening, with SO_REUSEADDR,
+    for the life of this process: the kernel hands the port to no one else, while the zenoh
+    listener we give it to (tokio binds with SO_REUSEADDR as well) can still bind and listen.
+    """
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    s.bind((host, 0))
+    _HELD.append(s)
+    return int(s.getsockname()[1])
 
 
 @dataclass(frozen=True)
