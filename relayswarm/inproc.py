@@ -20,6 +20,7 @@ from agent.controller import Controller
 from common.messages import Command, Observation, decode, encode
 from common.scenario import Scenario
 from worldserver.episode import Episode, FailSpec
+from worldserver.loop import run_ticks
 from worldserver.maps import MapModel
 from worldserver.world import World
 
@@ -44,15 +45,18 @@ def run_inproc(
     and command through the wire codec, as the zenoh transport does (the same run, slower).
     """
     sc = episode.scenario
-    world = episode.world
-    controllers = {rid: Controller(sc.controller, rid, sc.seed, sc.dt_s) for rid in world.robot_ids}
-    start = time.monotonic()
-    while not episode.finished() and not stop_requested():
+    controllers = {
+        rid: Controller(sc.controller, rid, sc.seed, sc.dt_s) for rid in episode.world.robot_ids
+    }
+
+    def failures_due() -> None:
         for f in episode.due_failures():
             controllers.pop(f.robot_id, None)
             episode.robot_died(f.robot_id, f.t)
+
+    def exchange(observations: Mapping[int, Observation]) -> dict[int, Command]:
         commands: dict[int, Command] = {}
-        for rid, obs in world.observations().items():
+        for rid, obs in observations.items():
             ctl = controllers[rid]
             if codec:
                 cmd = decode(encode(ctl.step(decode(encode(obs), Observation))), Command)
@@ -62,10 +66,14 @@ def run_inproc(
             episode.behaviour_sets[rid] = ctl.behaviour_set
         if observer is not None:
             observer(episode, controllers)
-        world.step(commands)
-        episode.after_step()
+        return commands
+
+    def after() -> None:
         if progress is not None:
             progress(episode)
+
+    start = time.monotonic()
+    run_ticks(episode, exchange, failures_due, after, stop_requested)
     return time.monotonic() - start
 
 

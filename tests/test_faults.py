@@ -24,7 +24,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -55,6 +55,7 @@ from relayswarm.inproc import build_episode, run_inproc
 from tests.conftest import CLI, kill_tree, read_result, relayswarm, wait_for
 from worldserver import metrics
 from worldserver.episode import Episode, FailSpec
+from worldserver.loop import run_ticks
 from worldserver.maps import load_map
 from worldserver.world import World
 
@@ -658,17 +659,21 @@ def test_deaths_record_the_last_answer_and_only_crashed_robots_rejoin() -> None:
 
 
 def _step_inproc(ep: Episode, controllers: dict[int, Controller], t_end: float) -> None:
-    """run_inproc's loop, with the controllers kept outside (they survive a checkpoint)."""
-    while ep.world.t < t_end - 1e-9:
+    """The product's tick loop as run_inproc drives it, with the controllers kept outside
+    (they survive a checkpoint), until t_end."""
+
+    def failures_due() -> None:
         for f in ep.due_failures():
             controllers.pop(f.robot_id, None)
             ep.robot_died(f.robot_id, f.t)
-        cmds = {
+
+    def exchange(observations: Mapping[int, Observation]) -> dict[int, Command]:
+        return {
             rid: controllers[rid].step(decode(encode(obs), Observation))
-            for rid, obs in ep.world.observations().items()
+            for rid, obs in observations.items()
         }
-        ep.world.step(cmds)
-        ep.after_step()
+
+    run_ticks(ep, exchange, failures_due, stop_requested=lambda: ep.world.t >= t_end - 1e-9)
 
 
 def test_a_checkpointed_episode_continues_exactly() -> None:

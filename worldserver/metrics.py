@@ -4,7 +4,8 @@ Coverage is the area of the union of radio-range discs clipped to the building. 
 a 4*quad_segs-gon whose radius is enlarged so that its *area* equals the true disc's: the
 paper's reference figure (31,416 m^2 for one 100 m disc) then comes out exact instead of
 0.04 % short, and unions of overlapping discs are off only by second-order boundary terms.
-Graph questions go to networkx.
+Who reaches the base is one search (:func:`reach_from_base`); the graph questions beyond it
+(articulation points, biconnectivity, betweenness) go to networkx.
 
 The disc radius is the channel's own range without walls (``RadioConfig.mean_range_m``:
 where ``p0 - 10 n log10(d)`` meets sensitivity), which is ``range_m`` for the paper's
@@ -65,11 +66,38 @@ def link_graph(link: np.ndarray, alive: np.ndarray) -> nx.Graph:
     return g
 
 
+def reach_from_base(link: np.ndarray, alive: np.ndarray) -> np.ndarray:
+    """Bool mask of the nodes with a path to the base (node 0) over links between alive nodes.
+
+    The one connectivity search of the project (a breadth-first search, scipy's): the episode
+    runs it every simulated second, where building a networkx graph took 4.6 ms at 100
+    bunched robots against 0.3 ms for the search; the world state and the summary use it too.
+    """
+    from scipy.sparse.csgraph import breadth_first_order
+
+    alive = np.asarray(alive, dtype=bool)
+    link = np.asarray(link, dtype=bool)
+    reach = np.zeros(len(alive), dtype=bool)
+    if len(alive) and alive[0]:
+        ok = link & link.T & alive[:, None] & alive[None, :]
+        reach[breadth_first_order(ok, 0, directed=False, return_predecessors=False)] = True
+    return reach
+
+
 def connected_to_base(graph: nx.Graph) -> set[int]:
-    """Nodes with a path to the ground station (node 0 itself included); empty without a base."""
+    """Nodes with a path to the ground station (node 0 itself included); empty without a base.
+
+    The graph's nodes and edges handed to :func:`reach_from_base`.
+    """
     if 0 not in graph:
         return set()
-    return set(nx.node_connected_component(graph, 0))
+    n = int(max(graph)) + 1
+    link = np.zeros((n, n), dtype=bool)
+    edges = np.array(list(graph.edges), dtype=int).reshape(-1, 2)
+    link[edges[:, 0], edges[:, 1]] = link[edges[:, 1], edges[:, 0]] = True
+    alive = np.zeros(n, dtype=bool)
+    alive[list(graph.nodes)] = True
+    return {int(k) for k in np.flatnonzero(reach_from_base(link, alive))}
 
 
 def connected_to_base_fraction(graph: nx.Graph, robot_ids_alive: Iterable[int]) -> float:
@@ -84,22 +112,13 @@ def connected_to_base_fraction(graph: nx.Graph, robot_ids_alive: Iterable[int]) 
 def connected_fraction(link: np.ndarray, alive: np.ndarray) -> float:
     """``connected_to_base_fraction(link_graph(link, alive), alive routers)``, without the graph.
 
-    A breadth-first search from the base (node 0) on the link matrix: the episode samples this
-    every simulated second, and building the networkx graph took 4.6 ms of it at 100 bunched
-    robots, against 0.3 ms for the search.
+    The episode samples this every simulated second (see :func:`reach_from_base`).
     """
-    from scipy.sparse.csgraph import breadth_first_order
-
     alive = np.asarray(alive, dtype=bool)
-    link = np.asarray(link, dtype=bool)
     routers = np.flatnonzero(alive[1:]) + 1
     if not len(routers):
         return 0.0
-    ok = link & link.T & alive[:, None] & alive[None, :]
-    reach = np.zeros(len(alive), dtype=bool)
-    if alive[0]:
-        reach[breadth_first_order(ok, 0, directed=False, return_predecessors=False)] = True
-    return int(reach[routers].sum()) / len(routers)
+    return int(reach_from_base(link, alive)[routers].sum()) / len(routers)
 
 
 def degrees(graph: nx.Graph, robot_ids_alive: Iterable[int]) -> tuple[int, float]:
@@ -195,10 +214,11 @@ def summary(world: World, boundary: Polygon | None, range_m: float | None = None
     rng = world.scenario.radio.mean_range_m if range_m is None else range_m
     alive_idx = np.flatnonzero(world.alive)
     robots_alive = [int(i) for i in alive_idx if i != 0]
-    graph = link_graph(world.link_matrix(), world.alive)
-    reach = sorted(connected_to_base(graph))
+    link = world.link_matrix()
+    graph = link_graph(link, world.alive)
+    reach = np.flatnonzero(reach_from_base(link, world.alive))
     coverage = coverage_m2(world.positions[alive_idx], rng, boundary)
-    connected = coverage_m2(world.positions[reach], rng, boundary) if reach else 0.0
+    connected = coverage_m2(world.positions[reach], rng, boundary) if len(reach) else 0.0
     min_deg, mean_deg = degrees(graph, robots_alive)
     return {
         "articulation_routers": articulation_routers(graph),

@@ -15,6 +15,7 @@ import shapely
 from common.messages import MapSolid, MapView, Ring, WorldState
 from worldserver.episode import Episode
 from worldserver.maps import MapModel
+from worldserver.metrics import reach_from_base
 
 MAP_EVERY = 10  # states between two copies of the map (and the first and the last state)
 
@@ -43,18 +44,11 @@ def world_state(
     episode: Episode, finished: bool = False, map_view: MapView | None = None
 ) -> WorldState:
     """The state after the last step; ``map_view`` goes along when given."""
-    from scipy.sparse.csgraph import breadth_first_order
-
     world = episode.world
     links = world._links()
     ok = links.mean_dbm >= world.channel.sensitivity_dbm
     li, lj, dbm = links.i[ok].tolist(), links.j[ok].tolist(), links.mean_dbm[ok].tolist()
-    reach: tuple[int, ...] = ()
-    if world.alive[0]:
-        order = breadth_first_order(
-            world.link_matrix(), 0, directed=False, return_predecessors=False
-        )
-        reach = tuple(sorted(int(k) for k in order))
+    reach = tuple(int(k) for k in np.flatnonzero(reach_from_base(world.link_matrix(), world.alive)))
     s = episode.latest
     return WorldState(
         world.tick,

@@ -29,7 +29,7 @@ import os
 import queue
 import socket
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -38,6 +38,7 @@ from common.messages import (
     Claim,
     Command,
     Control,
+    Observation,
     Telemetry,
     WireError,
     WorldState,
@@ -46,6 +47,7 @@ from common.messages import (
 )
 from common.zenoh_config import ZenohSettings
 from worldserver.episode import Episode
+from worldserver.loop import run_ticks
 
 RESEND_S = 0.5
 STATE_EVERY_S = 1.0  # simulated seconds between world-state messages
@@ -463,31 +465,36 @@ class WorldServer:
         self._next_checkpoint_t, self._next_checkpoint_wall = ep.world.t, 0.0
         period = sc.dt_s / sc.realtime_factor
         next_tick_wall = time.monotonic()
-        while not ep.finished() and not self.stop_requested():
+
+        def before() -> None:
             self._revive_rejoined()
             self._maybe_checkpoint()
             self._fail_due()
-            world = ep.world
+
+        def exchange(observations: Mapping[int, Observation]) -> dict[int, Command]:
+            nonlocal next_tick_wall
             payloads: dict[int, bytes] = {}
-            for rid, o in world.observations().items():  # each sent once encoded: robot 1
+            for rid, o in observations.items():  # each sent once encoded: robot 1
                 payloads[rid] = p = encode(o)  # thinks while the world encodes robot 2's
                 self._sensor_pubs[rid].put(p)
             if sc.mode == "lockstep":
                 self._commands = {}
-                self._collect(payloads, world.tick)
-                commands = self._commands
-            else:
-                next_tick_wall += period
-                while (left := next_tick_wall - time.monotonic()) > 0:
-                    self._drain(left, None)
-                commands = self._current_commands()
-            world.step(commands)
-            ep.after_step()
+                self._collect(payloads, ep.world.tick)
+                return self._commands
+            next_tick_wall += period
+            while (left := next_tick_wall - time.monotonic()) > 0:
+                self._drain(left, None)
+            return self._current_commands()
+
+        def after() -> None:
+            nonlocal next_state_t
             self._serve_claims()
             self._send_ends()
-            if world.t >= next_state_t:
+            if ep.world.t >= next_state_t:
                 self._publish_state()
-                next_state_t = world.t + STATE_EVERY_S - 1e-9
+                next_state_t = ep.world.t + STATE_EVERY_S - 1e-9
+
+        run_ticks(ep, exchange, before, after, self.stop_requested)
         if not ep.finished():  # stopped early: keep where it stopped, to resume from
             self._maybe_checkpoint(force=True)
         self._publish_state(finished=True)
