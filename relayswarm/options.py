@@ -12,40 +12,23 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from enum import Enum, StrEnum
 from functools import cache
-from typing import Annotated, Any, get_args, get_type_hints
+from typing import Annotated, Any, get_type_hints
 
 import typer
 
 
-class Bearing(StrEnum):
-    pf = "pf"
-    oracle = "oracle"
+def _choices(name: str, *values: str) -> type[StrEnum]:
+    """A typer choice: an enum whose values are the option's words ('closest-then-filter')."""
+    return StrEnum(name, {v.replace("-", "_"): v for v in values})  # type: ignore[return-value]
 
 
-class Mode(StrEnum):
-    lockstep = "lockstep"
-    realtime = "realtime"
-
-
-class ClosestRule(StrEnum):
-    closest_then_filter = "closest-then-filter"
-    filter_then_closest = "filter-then-closest"
-
-
-class Exploration(StrEnum):
-    paper = "paper"
-    tether = "tether"
-    anchored = "anchored"
-
-
-@dataclass(frozen=True)
-class Sets:
-    """Annotation metadata: this option overrides the scenario key ``path`` (dotted)."""
-
-    path: str
+Bearing = _choices("Bearing", "pf", "oracle")
+Mode = _choices("Mode", "lockstep", "realtime")
+ClosestRule = _choices("ClosestRule", "closest-then-filter", "filter-then-closest")
+Exploration = _choices("Exploration", "paper", "tether", "anchored")
 
 
 SCENARIOS_HELP = "open, office, corridor, twocorridor, lshape, or a scenario .toml file"
@@ -53,75 +36,48 @@ RADIO_HELP = (
     "the channel preset: kind (the scenario's own, default), measured-office, "
     "itu-office (relayswarm/radios/NAME.toml)"
 )
+EXPLORATION_HELP = (
+    "BS2 as in the paper, or tether: keep the links held (agent/tether.py), or "
+    "anchored: keep a link to a lower id (agent/anchoring.py)"
+)
+
+
+def opt(default: Any, help: str | None, *decls: str, sets: str | None = None, **limits: Any) -> Any:
+    """A RunOptions field: its default, its typer Option (declaration, help, limits) and the
+    dotted scenario key it overrides, if it is a plain override."""
+    option = typer.Option(*decls, help=help, **limits)
+    return field(default=default, metadata={"option": option, "sets": sets})
 
 
 @dataclass(frozen=True)
 class RunOptions:
     """What a run is: the scenario, the overrides of its keys, the failures, the map extras."""
 
-    scenario: Annotated[str, typer.Option(help=SCENARIOS_HELP)] = "office"
-    map: Annotated[
-        str | None,
-        typer.Option(
-            "--map", help="a built-in map name or a GeoJSON file (overrides the scenario's)"
-        ),
-        Sets("map"),
-    ] = None
-    robots: Annotated[
-        int | None,
-        typer.Option(min=1, max=5000, help="number of robotic routers"),
-        Sets("robots"),
-    ] = None
-    c: Annotated[
-        int | None,
-        typer.Option("--c", min=1, max=100, help="closest neighbours in the force sums"),
-        Sets("controller.c"),
-    ] = None
-    bs2: Annotated[
-        bool | None,
-        typer.Option("--bs2/--no-bs2", help="enable behaviour set 2 (wall-following)"),
-        Sets("controller.bs2"),
-    ] = None
-    bearing: Annotated[
-        Bearing | None,
-        typer.Option(help="pf (particle filter) or oracle (sim-only truth + noise)"),
-        Sets("controller.bearing"),
-    ] = None
-    seed: Annotated[int | None, typer.Option(min=0, max=2**32 - 1), Sets("seed")] = None
-    max_time: Annotated[
-        float | None,
-        typer.Option("--max-time", min=0.001, help="simulated seconds"),
-        Sets("max_time_s"),
-    ] = None
-    mode: Annotated[
-        Mode | None,
-        typer.Option(help="lockstep (deterministic) or realtime"),
-        Sets("mode"),
-    ] = None
-    closest_rule: Annotated[
-        ClosestRule | None,
-        typer.Option("--closest-rule", help="reading of 'the c closest neighbours that comply'"),
-        Sets("controller.closest_rule"),
-    ] = None
-    exploration: Annotated[
-        Exploration | None,
-        typer.Option(
-            help="BS2 as in the paper, or tether: keep the links held (agent/tether.py), or "
-            "anchored: keep a link to a lower id (agent/anchoring.py)"
-        ),
-        Sets("controller.exploration"),
-    ] = None
-    fail: Annotated[
-        tuple[str, ...],
-        typer.Option("--fail", help="K@T: SIGKILL robot K's process at sim time T"),
-    ] = ()
-    radio: Annotated[str | None, typer.Option("--radio", help=RADIO_HELP)] = None
-    base: Annotated[
-        str | None, typer.Option("--base", help="a map_server map's ground station X,Y (metres)")
-    ] = None
-    spawn: Annotated[
-        str | None, typer.Option("--spawn", help="a map_server map's spawn disc X,Y,R (metres)")
-    ] = None
+    scenario: str = opt("office", SCENARIOS_HELP)
+    map: str | None = opt(
+        None, "a built-in map name or a GeoJSON file (overrides the scenario's)", sets="map"
+    )
+    robots: int | None = opt(None, "number of robotic routers", sets="robots", min=1, max=5000)
+    c: int | None = opt(
+        None, "closest neighbours in the force sums", "--c", sets="controller.c", min=1, max=100
+    )
+    bs2: bool | None = opt(
+        None, "enable behaviour set 2 (wall-following)", "--bs2/--no-bs2", sets="controller.bs2"
+    )
+    bearing: Bearing | None = opt(
+        None, "pf (particle filter) or oracle (sim-only truth + noise)", sets="controller.bearing"
+    )
+    seed: int | None = opt(None, None, sets="seed", min=0, max=2**32 - 1)
+    max_time: float | None = opt(None, "simulated seconds", sets="max_time_s", min=0.001)
+    mode: Mode | None = opt(None, "lockstep (deterministic) or realtime", sets="mode")
+    closest_rule: ClosestRule | None = opt(
+        None, "reading of 'the c closest neighbours that comply'", sets="controller.closest_rule"
+    )
+    exploration: Exploration | None = opt(None, EXPLORATION_HELP, sets="controller.exploration")
+    fail: tuple[str, ...] = opt((), "K@T: SIGKILL robot K's process at sim time T")
+    radio: str | None = opt(None, RADIO_HELP)
+    base: str | None = opt(None, "a map_server map's ground station X,Y (metres)")
+    spawn: str | None = opt(None, "a map_server map's spawn disc X,Y,R (metres)")
 
     @classmethod
     def from_cli(cls, values: Mapping[str, Any]) -> RunOptions:
@@ -154,19 +110,22 @@ class RunOptions:
         return {path: getattr(self, name) for name, path in override_keys().items()}
 
 
+def _field(name: str) -> Any:
+    return next(f for f in fields(RunOptions) if f.name == name)
+
+
+def option(name: str) -> Any:
+    """The typer annotation of one RunOptions field (a command that takes only that option)."""
+    if name == "fail":  # typer reads a repeated option as a list
+        return Annotated[list[str] | None, _field(name).metadata["option"]]
+    return Annotated[get_type_hints(RunOptions)[name], _field(name).metadata["option"]]
+
+
 @cache
-def _hints() -> dict[str, Any]:
-    return get_type_hints(RunOptions, include_extras=True)
-
-
-def _meta(name: str) -> tuple[Any, ...]:
-    return get_args(_hints()[name])[1:]
-
-
 def _decl(name: str) -> str:
-    """The option's declaration as typer reads it: '--max-time', '--bs2/--no-bs2'."""
-    option = next(m for m in _meta(name) if isinstance(m, typer.models.OptionInfo))
-    # in Annotated, typer keeps the first declaration where a default would go
+    """The option's declaration: '--max-time', '--bs2/--no-bs2' (from the field's name if
+    not given; in an Option built for Annotated typer keeps the first one as its default)."""
+    option = _field(name).metadata["option"]
     decls = [d for d in (option.default, *(option.param_decls or ())) if isinstance(d, str)]
     return decls[0] if decls else f"--{name.replace('_', '-')}"
 
@@ -178,9 +137,7 @@ def _flag(name: str) -> str:
 @cache
 def override_keys() -> dict[str, str]:
     """Field name -> the dotted scenario key it overrides, for the options that are one."""
-    return {
-        f.name: m.path for f in fields(RunOptions) for m in _meta(f.name) if isinstance(m, Sets)
-    }
+    return {f.name: f.metadata["sets"] for f in fields(RunOptions) if f.metadata["sets"]}
 
 
 def scenario_options(**replaced: tuple[Any, Any]) -> Callable[[Callable[..., Any]], Any]:
@@ -199,10 +156,8 @@ def scenario_options(**replaced: tuple[Any, Any]) -> Callable[[Callable[..., Any
                 params.append(p.replace(kind=inspect.Parameter.KEYWORD_ONLY))
                 continue
             for f in fields(RunOptions):
-                annotation, default = replaced.get(f.name, (_hints()[f.name], f.default))
-                if f.name == "fail":  # typer reads a repeated option as a list
-                    annotation = Annotated[(list[str] | None, *_meta("fail"))]
-                    default = None
+                default = None if f.name == "fail" else f.default
+                annotation, default = replaced.get(f.name, (option(f.name), default))
                 kind = inspect.Parameter.KEYWORD_ONLY
                 params.append(
                     inspect.Parameter(f.name, kind, default=default, annotation=annotation)
@@ -217,8 +172,3 @@ def scenario_options(**replaced: tuple[Any, Any]) -> Callable[[Callable[..., Any
         return command
 
     return decorate
-
-
-def option(name: str) -> Any:
-    """The annotation of one RunOptions field, for a command that takes only that option."""
-    return _hints()[name]

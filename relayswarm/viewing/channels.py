@@ -114,59 +114,35 @@ def _fill(rings: tuple[Ring, ...], rgb: tuple[float, float, float], z: float) ->
 
 def map_update(view: MapView, t: float) -> SceneUpdate:
     stamp = _stamp(t)
+
+    def entity(name: str, **parts: Any) -> SceneEntity:
+        return SceneEntity(timestamp=stamp, frame_id=FRAME, id=name, **parts)
+
     entities = []
     if view.boundary is not None:
         entities.append(
-            SceneEntity(
-                timestamp=stamp,
-                frame_id=FRAME,
-                id="boundary",
-                lines=[_loop(view.boundary, (0.1, 0.1, 0.1), 0.0, 0.15)],
-            )
+            entity("boundary", lines=[_loop(view.boundary, (0.1, 0.1, 0.1), 0.0, 0.15)])
         )
     for k, solid in enumerate(view.solids):
         rgb = (0.45, 0.45, 0.45) if solid.kind == "wall" else (0.55, 0.35, 0.2)
-        entities.append(
-            SceneEntity(
-                timestamp=stamp,
-                frame_id=FRAME,
-                id=f"{solid.kind}/{k}",
-                triangles=[_fill(solid.rings, rgb, 0.01)],
-                metadata=[foxglove.messages.KeyValuePair(key="kind", value=solid.kind)],
-            )
-        )
-    entities.append(
-        SceneEntity(
-            timestamp=stamp,
-            frame_id=FRAME,
-            id="spawn",
-            lines=[_loop(view.spawn, (0.2, 0.6, 0.2), 0.02, 0.08)],
-        )
+        kind = foxglove.messages.KeyValuePair(key="kind", value=solid.kind)
+        fill = _fill(solid.rings, rgb, 0.01)
+        entities.append(entity(f"{solid.kind}/{k}", triangles=[fill], metadata=[kind]))
+    entities.append(entity("spawn", lines=[_loop(view.spawn, (0.2, 0.6, 0.2), 0.02, 0.08)]))
+    cube = CubePrimitive(
+        pose=_pose(*view.base, z=0.25),
+        size=Vector3(x=0.8, y=0.8, z=0.5),
+        color=_colour((0.0, 0.0, 0.0)),
     )
-    entities.append(
-        SceneEntity(
-            timestamp=stamp,
-            frame_id=FRAME,
-            id="base",
-            cubes=[
-                CubePrimitive(
-                    pose=_pose(*view.base, z=0.25),
-                    size=Vector3(x=0.8, y=0.8, z=0.5),
-                    color=_colour((0.0, 0.0, 0.0)),
-                )
-            ],
-            texts=[
-                TextPrimitive(
-                    pose=_pose(*view.base, z=1.0),
-                    billboard=True,
-                    font_size=14.0,
-                    scale_invariant=True,
-                    color=_colour((0.0, 0.0, 0.0)),
-                    text="base",
-                )
-            ],
-        )
+    label = TextPrimitive(
+        pose=_pose(*view.base, z=1.0),
+        billboard=True,
+        font_size=14.0,
+        scale_invariant=True,
+        color=_colour((0.0, 0.0, 0.0)),
+        text="base",
     )
+    entities.append(entity("base", cubes=[cube], texts=[label]))
     return SceneUpdate(entities=entities)
 
 
