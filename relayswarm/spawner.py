@@ -43,12 +43,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NoReturn
 
+import setproctitle
+
 from relayswarm.lifecycle import die_with_parent
 
 Entry = Callable[[], object]  # what a forked agent runs: the CLI's main, with sys.argv set
 
-# Written into the spawner's own argv so that a child has room to show the agent's command line.
-TITLE_ROOM = 2048
 PRELOAD = (  # beside the CLI, which spawner_main imports
     "relayswarm.processes",
     "agent.drivers.sim",
@@ -77,24 +77,14 @@ def stop_being_subreaper() -> None:
         ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_CHILD_SUBREAPER, 0, 0, 0, 0)
 
 
-def set_cmdline(argv: list[str]) -> bool:
-    """Show argv as this process's command line by rewriting the kernel's argv area in place.
+def set_cmdline(argv: list[str]) -> None:
+    """Show argv as this process's command line (``ps``, ``/proc/PID/cmdline``): display only.
 
-    The area is the original C argv (``/proc/self/stat`` fields 48-49), which CPython copied at
-    start-up and never reads again; it cannot grow, so the title is cut to fit. Display only.
+    setproctitle writes it over the spawner's own argv and environment area. The spawner's
+    argv is short and an agent's is longer, so the kernel sees a rewritten title (its last argv
+    byte is no longer NUL) and returns it up to its end; psutil and ps split it at the spaces.
     """
-    try:
-        with open("/proc/self/stat", "rb") as f:
-            fields = f.read().rsplit(b")", 1)[1].split()
-        start, end = int(fields[45]), int(fields[46])  # fields 48, 49 counted from pid = 1
-    except (OSError, IndexError, ValueError):
-        return False
-    room = end - start
-    if room <= 1:
-        return False
-    title = b"\0".join(a.encode(errors="replace") for a in argv)[: room - 1]
-    ctypes.memmove(start, title.ljust(room, b"\0"), room)
-    return True
+    setproctitle.setproctitle(" ".join(argv))
 
 
 def _send(event: dict[str, Any]) -> None:
@@ -276,7 +266,7 @@ class AgentSpawner:
         self.log = log
         with log.open("wb") as fh:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "relayswarm.spawner_main", " " * TITLE_ROOM],
+                [sys.executable, "-m", "relayswarm.spawner_main"],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 stderr=fh,
