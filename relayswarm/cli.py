@@ -14,6 +14,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import replace
 from datetime import datetime
 from enum import StrEnum
 from pathlib import Path
@@ -381,8 +382,6 @@ def world(
 def _world_inputs(opts: RunOptions, resume: Path | None) -> tuple[Any, Any, list, Any]:
     """The scenario, map and failures: from the options, or all from a checkpoint (--resume)."""
     if resume is None:
-        from dataclasses import replace
-
         from relayswarm.runconfig import resolve  # the scenario stack: not loaded for `agent`
 
         return *resolve(replace(opts, scenario=opts.scenario or "office")), None
