@@ -1,7 +1,8 @@
 """The scenario options of `run`, `world` and `experiment`, declared once.
 
-Each field of :class:`RunOptions` is one command-line option: its type, flag, default and help
-(the typer annotation) and, for a plain override, the scenario key it sets (:class:`Sets`).
+Each field of :class:`RunOptions` is one command-line option, made by :func:`opt`: its type,
+default, flag, help and limits (a typer Option) and, for a plain override, the dotted scenario
+key it sets.
 :func:`scenario_options` gives a typer command those options and hands it a ``RunOptions``;
 :meth:`RunOptions.as_args` turns them back into arguments for a child process;
 relayswarm.runconfig.resolve is the one path from them to a validated run. A new scenario
@@ -42,10 +43,12 @@ EXPLORATION_HELP = (
 )
 
 
-def opt(default: Any, help: str | None, *decls: str, sets: str | None = None, **limits: Any) -> Any:
+def opt(
+    default: Any, help_text: str | None, *decls: str, sets: str | None = None, **limits: Any
+) -> Any:
     """A RunOptions field: its default, its typer Option (declaration, help, limits) and the
     dotted scenario key it overrides, if it is a plain override."""
-    option = typer.Option(*decls, help=help, **limits)
+    option = typer.Option(*decls, help=help_text, **limits)
     return field(default=default, metadata={"option": option, "sets": sets})
 
 
