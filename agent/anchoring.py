@@ -58,9 +58,14 @@ class Anchoring:
     def __init__(self, config: ControllerConfig, robot_id: int) -> None:
         self.enabled = config.exploration == "anchored"
         self.robot_id = robot_id
-        self.floor_dbm = NominalRadio(p0_dbm=config.p0_dbm).threshold(config.anchor_link_m)
+        self.floor_dbm = (
+            NominalRadio(p0_dbm=config.p0_dbm).threshold(config.anchor_link_m)
+            if config.anchor_floor_dbm is None
+            else config.anchor_floor_dbm
+        )
         self._hysteresis = config.anchor_hysteresis_db
         self._redundancy = config.anchor_redundancy
+        self._stretch = config.anchor_stretch
         self.margins = LinkMargins(config)
         self.trail = Trail(cut_loops=True)
         self.trail.clear()
@@ -98,6 +103,12 @@ class Anchoring:
     def may_explore(self) -> bool:
         """BS2 may start: not retreating, with enough anchors for a spare path."""
         return not self.enabled or (self.homing is None and len(self.anchors) >= self._redundancy)
+
+    def stretch_from(self, neighbours: Sequence[Neighbour]) -> Sequence[Neighbour]:
+        """The lower ids to stretch away from (agent/behaviours/stretch.py), while anchored."""
+        if not (self.enabled and self._stretch) or self.homing is not None:
+            return ()
+        return [n for n in neighbours if n.id < self.robot_id]
 
     def direction(self, neighbours: Sequence[Neighbour] = ()) -> Vector | None:
         """Where retreating steers this tick (robot frame), or None when not retreating."""

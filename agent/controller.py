@@ -28,9 +28,12 @@ from agent.behaviours import STOP
 from agent.behaviours.random_walk import wrap
 from agent.motion import to_velocity
 from agent.neighbours import NeighbourTable, attended, ranked
+from agent.release import release_time
 from agent.tether import Tether
 from common.messages import Command, Observation, Telemetry
 from common.scenario import ControllerConfig
+
+WAIT = "wait"  # held in the spawn until its release time (agent/release.py)
 
 
 class Controller:
@@ -52,6 +55,8 @@ class Controller:
             Anchoring(config, robot_id) if config.exploration == "anchored" else Tether(config)
         )
         self._s_a = config.thresholds_dbm()[0]
+        anchored = config.exploration == "anchored"
+        self._release_at = release_time(robot_id, config.anchor_release_s) if anchored else 0.0
         self._heading = 0.0
         self._set = BS1
         self._behaviour = STOP
@@ -90,6 +95,10 @@ class Controller:
         if tether.observe(obs.odometry, smoothed, in_bs2=self._set == BS2, rssi=obs.rssi):
             acq.abort()
         acq.update(dx, strong, bs2_running=self._set == BS2)
+        if obs.t < self._release_at:  # not its turn to leave the spawn yet (agent/release.py)
+            self._behaviour = WAIT
+            acq.record(Attempt.NONE, 0.0)
+            return Command(self.robot_id, obs.tick, 0.0, 0.0)
         reached = acq.reached() and tether.homing is None and tether.may_explore()
         chosen = choose_set(self._set, bool(smoothed), reached, acq.exhausted(), self.config.bs2)
         if chosen == BS2 and self._set != BS2:
@@ -103,6 +112,7 @@ class Controller:
             obs.bumper,
             neighbours,
             tether.direction(neighbours),
+            tether.stretch_from(neighbours),
         )
         if chosen != self._set:
             self._sets.enter(chosen, inputs)

@@ -1,20 +1,26 @@
 """Link margins from each link's own observed RSSI spread (beyond the paper, ``anchored`` mode).
 
 Rule: the margin a robot keeps above the link floor on a link is
-``max(anchor_margin_min_db, anchor_margin_sigmas * sigma)``, where sigma is the standard
-deviation of that neighbour's raw readings as this robot has heard them (an exponentially
-weighted mean and variance, weight :data:`WEIGHT` per reading). Until a neighbour has been
+``max(anchor_margin_min_db, anchor_margin_sigmas * sigma * sqrt(a / (2 - a)))``, where sigma
+is the standard deviation of that neighbour's raw readings as this robot has heard them (an
+exponentially weighted mean and variance, weight :data:`WEIGHT` per reading) and
+``a = rssi_smoothing``: ``sigma * sqrt(a / (2 - a))`` is the standard deviation of the smoothed
+RSSI the anchor test reads (an EMA of independent readings), so the margin is that many
+standard errors of the robot's own estimate of the link's mean. Until a neighbour has been
 heard :data:`MIN_READINGS` times its sigma is the prior ``rssi_sigma_db`` (what the particle
 filter assumes). A quiet link gets a thin margin, a fading one a wide margin, so the rule needs
 no per-channel tuning: a measured channel with more spread simply gets wider margins.
 
-Why the raw spread: the world calls two nodes linked when their *mean* RSSI is above
-sensitivity, and the robot sees that mean only through noisy readings, of which the ones below
-sensitivity never arrive (the smoothed value is then biased upwards). Keeping the smoothed mean
-``z`` sigmas above the floor keeps both the estimation error and that bias small.
+Why the estimate's spread: the world calls two nodes linked when their *mean* RSSI is above
+sensitivity, and the robot sees that mean only through its smoothed readings. A margin of a
+few standard errors of that estimate is what keeps a link it judges alive actually alive; a
+margin of raw sigmas (this module's first version) was 3 dB on the kind channel, above S_a,
+so an anchored robot could never stretch a link to the length the paper's thresholds ask
+for. Readings below sensitivity never arrive, which biases the smoothed value upwards near the
+floor; ``anchor_margin_min_db`` bounds the margin from below for that.
 
 Reads: ``Observation.rssi`` (raw readings by neighbour id). Parameters: ``anchor_margin_sigmas``,
-``anchor_margin_min_db``, ``rssi_sigma_db``.
+``anchor_margin_min_db``, ``rssi_sigma_db``, ``rssi_smoothing``.
 """
 
 from __future__ import annotations
@@ -32,7 +38,8 @@ class LinkMargins:
     """Per-neighbour running mean and variance of raw RSSI, and the margin they give."""
 
     def __init__(self, config: ControllerConfig) -> None:
-        self._z = config.anchor_margin_sigmas
+        a = config.rssi_smoothing
+        self._z = config.anchor_margin_sigmas * math.sqrt(a / (2.0 - a))
         self._min_db = config.anchor_margin_min_db
         self._prior_var = config.rssi_sigma_db**2
         self._stats: dict[int, tuple[float, float, int]] = {}  # id -> (mean, var, readings)

@@ -248,13 +248,26 @@ class ControllerConfig(_Frozen):
         20.0, gt=0, le=10_000, description="anchored: the link floor as a distance (the range)"
     )
     anchor_margin_sigmas: float = Field(
-        1.5, ge=0, le=10, description="anchored: margin above the floor in the link's own sigmas"
+        2.0,
+        ge=0,
+        le=10,
+        description="anchored: margin above the floor in standard errors of "
+        "the link's smoothed RSSI (agent/link_margin.py)",
     )
     anchor_margin_min_db: float = Field(
         1.0, ge=0, le=30, description="anchored: the margin is never thinner than this"
     )
     anchor_hysteresis_db: float = Field(
         1.0, ge=0, le=30, description="anchored: a retreat ends this far above floor + margin"
+    )
+    anchor_release_s: float = Field(
+        0.0, ge=0, le=3600, description="anchored: robot k leaves the spawn at (k - 1) x this"
+    )
+    anchor_stretch: bool = Field(
+        True, description="anchored: BS1 spreads away from lower ids down to S_a (stretch.py)"
+    )
+    anchor_floor_dbm: float | None = Field(
+        None, ge=-150, le=50, description="anchored: the link floor in dBm (None: anchor_link_m)"
     )
     anchor_redundancy: int = Field(
         1, ge=1, le=10, description="anchored: lower-id anchors needed before BS2 may start"

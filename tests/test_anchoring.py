@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from agent.anchoring import Anchoring, Retreat
-from agent.behaviours import Neighbour
+from agent.behaviour_sets import BehaviourSets, Inputs
+from agent.behaviours import STOP, STRETCH, Neighbour
 from agent.controller import Controller
 from agent.link_margin import MIN_READINGS, LinkMargins
 from agent.motion import to_velocity
@@ -45,8 +46,10 @@ def test_margin_follows_each_links_own_spread() -> None:
         m.hear(readings, readings)
     assert m.sigma(1) == pytest.approx(0.5, rel=0.35)
     assert m.sigma(2) == pytest.approx(4.0, rel=0.35)
-    assert m.margin(1) == CFG.anchor_margin_min_db  # 1.5 x 0.5 dB < the 1 dB floor
-    assert m.margin(2) == pytest.approx(1.5 * m.sigma(2))
+    a = CFG.rssi_smoothing
+    standard_error = math.sqrt(a / (2.0 - a))  # of the smoothed RSSI, per raw sigma
+    assert m.margin(1) == CFG.anchor_margin_min_db  # 1.5 x 0.17 dB < the 1 dB floor
+    assert m.margin(2) == pytest.approx(1.5 * standard_error * m.sigma(2))
 
 
 def test_margin_uses_the_prior_until_heard_enough_and_forgets_the_departed() -> None:
@@ -78,7 +81,7 @@ def test_only_lower_ids_anchor() -> None:
 
 def test_weak_lower_link_starts_a_retreat_that_ends_above_the_hysteresis() -> None:
     a = Anchoring(CFG, robot_id=3)
-    margin = 1.5 * CFG.rssi_sigma_db  # the prior's margin: 4.5 dB
+    margin = LinkMargins(CFG).margin(1)  # the prior's margin, before any reading
     feed(a, {1: FLOOR + margin + 0.1}, ticks=3)
     assert a.homing is None and a.may_explore()
     assert feed(a, {1: FLOOR + margin - 0.1}, in_bs2=True)  # BS2 is ended at once
@@ -178,3 +181,62 @@ def test_controller_in_anchored_mode_homes_when_its_anchor_fades() -> None:
         obs = Observation(tick, tick * DT, (0.1, 0.0, 0.0), rays, 2.0, False, {1: far, 5: -45.0})
         ctl.step(obs)
     assert ctl.behaviour == "homing"
+
+
+# ------------------------------------------------------------------ staggered release
+
+
+def _first_move_tick(robot_id: int, cfg: ControllerConfig, ticks: int = 400) -> int | None:
+    """The first tick on which a robot crowded by close neighbours commands any motion."""
+    ctl = Controller(cfg, robot_id, seed=3, dt=DT)
+    rays = (2.0,) * 16
+    for tick in range(ticks):
+        crowd = {0: -45.0, 7: -44.0, 9: -43.0}  # all far closer than S_d: dispersion wants out
+        cmd = ctl.step(Observation(tick, tick * DT, STILL, rays, 2.0, False, crowd))
+        if cmd.linear != 0.0 or cmd.angular != 0.0:
+            return tick
+        assert ctl.behaviour == "wait"
+    return None
+
+
+def test_robot_k_holds_until_k_minus_1_release_intervals_have_passed() -> None:
+    cfg = CFG.model_copy(update={"anchor_release_s": 10.0})
+    assert _first_move_tick(1, cfg) == 0
+    assert _first_move_tick(4, cfg) == round(30.0 / DT)  # leaves at (4 - 1) x 10 s
+    assert _first_move_tick(30, cfg) is None  # 290 s: not within these 80 s
+
+
+def test_release_is_anchored_only_and_off_by_default() -> None:
+    assert _first_move_tick(4, CFG) == 0  # anchor_release_s = 0: everyone at once
+    paper = ControllerConfig(exploration="paper", anchor_release_s=10.0)
+    assert _first_move_tick(4, paper) == 0
+
+
+# ------------------------------------------------------------------ stretch
+
+
+def test_stretch_pushes_away_from_lower_ids_above_s_a_only() -> None:
+    s_a, s_d, _ = CFG.thresholds_dbm()
+    sets = BehaviourSets(CFG, np.random.default_rng(0), DT)
+    behind = Neighbour(2, s_a + 0.3, math.pi)  # lower id, behind, 0.3 dB above S_a, below S_d
+    ahead = Neighbour(9, s_a + 0.3, 0.0)  # a higher id: not stretched from
+    assert s_a + 0.3 < s_d  # so dispersion is quiet and stretch decides
+    rays = (2.0,) * 16
+    inputs = Inputs(0.0, 0.0, 0.0, rays, 2.0, False, [ahead, behind], None, [behind])
+    decision = sets.run("BS1", inputs)
+    assert decision.behaviour == STRETCH and decision.positioning
+    assert decision.output.x > 0 and abs(decision.output.y) < 1e-9  # away from 2: ahead
+    weak = Neighbour(2, s_a - 0.5, math.pi)  # down to S_a: the stretch is done
+    done = Inputs(0.0, 0.0, 0.0, rays, 2.0, False, [ahead, weak], None, [weak])
+    assert sets.run("BS1", done).behaviour == STOP
+
+
+def test_only_an_anchored_robot_that_is_not_retreating_stretches() -> None:
+    a = Anchoring(CFG, robot_id=5)
+    feed(a, {3: FLOOR + 10.0, 8: FLOOR + 10.0}, ticks=MIN_READINGS)
+    heard = [Neighbour(3, FLOOR + 10.0, 0.0), Neighbour(8, FLOOR + 10.0, 1.0)]
+    assert [n.id for n in a.stretch_from(heard)] == [3]
+    feed(a, {3: FLOOR - 5.0, 8: FLOOR + 10.0})  # its only lower link fell: it retreats
+    assert a.homing is not None and a.stretch_from(heard) == ()
+    off = Anchoring(CFG.model_copy(update={"anchor_stretch": False}), robot_id=5)
+    assert off.stretch_from(heard) == ()
