@@ -226,7 +226,7 @@ def test_stretch_pushes_away_from_lower_ids_above_s_a_only() -> None:
     decision = sets.run("BS1", inputs)
     assert decision.behaviour == STRETCH and decision.positioning
     assert decision.output.x > 0 and abs(decision.output.y) < 1e-9  # away from 2: ahead
-    weak = Neighbour(2, s_a - 0.5, math.pi)  # down to S_a: the stretch is done
+    weak = Neighbour(2, s_a, math.pi)  # down to S_a: the stretch is done (and no pull)
     done = Inputs(0.0, 0.0, 0.0, rays, 2.0, False, [ahead, weak], None, [weak])
     assert sets.run("BS1", done).behaviour == STOP
 
