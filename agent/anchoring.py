@@ -65,7 +65,6 @@ class Anchoring:
         )
         self._hysteresis = config.anchor_hysteresis_db
         self._redundancy = config.anchor_redundancy
-        self._stretch = config.anchor_stretch
         self.margins = LinkMargins(config)
         self.trail = Trail(cut_loops=True)
         self.trail.clear()
@@ -103,12 +102,6 @@ class Anchoring:
     def may_explore(self) -> bool:
         """BS2 may start: not retreating, with enough anchors for a spare path."""
         return not self.enabled or (self.homing is None and len(self.anchors) >= self._redundancy)
-
-    def stretch_from(self, neighbours: Sequence[Neighbour]) -> Sequence[Neighbour]:
-        """The lower ids to stretch away from (agent/behaviours/stretch.py), while anchored."""
-        if not (self.enabled and self._stretch) or self.homing is not None:
-            return ()
-        return [n for n in neighbours if n.id < self.robot_id]
 
     def direction(self, neighbours: Sequence[Neighbour] = ()) -> Vector | None:
         """Where retreating steers this tick (robot frame), or None when not retreating."""

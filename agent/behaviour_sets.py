@@ -12,8 +12,7 @@ Set selection (cross-inhibition; exactly one set runs each tick), :func:`choose_
 Inside a set one behaviour wins by fixed priority (section 3.2):
 BS0: collision-avoidance > random-walk (always triggered: the robot wanders);
 BS1: collision-avoidance > random-walk (a neighbour above S_rw) > aggregation (eq. 2) >
-dispersion (eq. 1) > stop (the robot rests by choice); in ``anchored`` mode stretch
-(:mod:`agent.behaviours.stretch`) ranks between dispersion and stop;
+dispersion (eq. 1) > stop (the robot rests by choice);
 with ``exploration = "tether"`` (beyond the paper, :mod:`agent.tether`), homing ranks right
 after collision-avoidance in BS0 and BS1 while the tether says so;
 BS2: collision-avoidance > wall-following.
@@ -44,7 +43,6 @@ from agent.behaviours import (
     HOMING,
     RANDOM_WALK,
     STOP,
-    STRETCH,
     WALL_FOLLOWING,
     Neighbour,
     Output,
@@ -54,7 +52,6 @@ from agent.behaviours.aggregation import aggregation
 from agent.behaviours.collision_avoidance import collision_avoidance
 from agent.behaviours.dispersion import dispersion
 from agent.behaviours.random_walk import RandomWalk
-from agent.behaviours.stretch import stretch
 from agent.behaviours.wall_following import WallFollower
 from common.scenario import ControllerConfig
 
@@ -77,7 +74,6 @@ class Inputs(NamedTuple):
     bumper: bool
     neighbours: Sequence[Neighbour]
     home: Vector | None = None  # the tether's way back (agent/tether.py), when homing
-    lower: Sequence[Neighbour] = ()  # anchored mode: the lower ids to stretch from (stretch.py)
 
 
 class Decision(NamedTuple):
@@ -164,10 +160,6 @@ class BehaviourSets:
             return Decision(AGGREGATION, agg, positioning=True)
         if disp is not None:
             return Decision(DISPERSION, disp, positioning=True)
-        if inputs.lower:
-            out = stretch(inputs.lower, self.s_a, cfg.m_d, cfg.c, cfg.closest_rule, sat)
-            if out is not None:
-                return Decision(STRETCH, out, positioning=True)
         return Decision(STOP, None)
 
     def _bs2(self, inputs: Inputs) -> Decision:

@@ -112,7 +112,6 @@ class Controller:
             obs.bumper,
             neighbours,
             tether.direction(neighbours),
-            tether.stretch_from(neighbours),
         )
         if chosen != self._set:
             self._sets.enter(chosen, inputs)

@@ -105,10 +105,6 @@ class Tether:
             self.anchors = ()
         return vector
 
-    def stretch_from(self, neighbours: Sequence[Neighbour]) -> Sequence[Neighbour]:
-        """The tether stretches nothing (stretch is the anchored mode's)."""
-        return ()
-
     def _home_reached(self, smoothed: Mapping[int, float]) -> bool:
         if self.homing is Homing.STRETCHED:
             return self._held(smoothed, self._restored_at)

@@ -263,9 +263,6 @@ class ControllerConfig(_Frozen):
     anchor_release_s: float = Field(
         0.0, ge=0, le=3600, description="anchored: robot k leaves the spawn at (k - 1) x this"
     )
-    anchor_stretch: bool = Field(
-        True, description="anchored: BS1 spreads away from lower ids down to S_a (stretch.py)"
-    )
     anchor_floor_dbm: float | None = Field(
         None, ge=-150, le=50, description="anchored: the link floor in dBm (None: anchor_link_m)"
     )

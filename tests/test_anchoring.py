@@ -12,8 +12,7 @@ import numpy as np
 import pytest
 
 from agent.anchoring import Anchoring, Retreat
-from agent.behaviour_sets import BehaviourSets, Inputs
-from agent.behaviours import STOP, STRETCH, Neighbour
+from agent.behaviours import Neighbour
 from agent.controller import Controller
 from agent.link_margin import MIN_READINGS, LinkMargins
 from agent.motion import to_velocity
@@ -210,33 +209,3 @@ def test_release_is_anchored_only_and_off_by_default() -> None:
     assert _first_move_tick(4, CFG) == 0  # anchor_release_s = 0: everyone at once
     paper = ControllerConfig(exploration="paper", anchor_release_s=10.0)
     assert _first_move_tick(4, paper) == 0
-
-
-# ------------------------------------------------------------------ stretch
-
-
-def test_stretch_pushes_away_from_lower_ids_above_s_a_only() -> None:
-    s_a, s_d, _ = CFG.thresholds_dbm()
-    sets = BehaviourSets(CFG, np.random.default_rng(0), DT)
-    behind = Neighbour(2, s_a + 0.3, math.pi)  # lower id, behind, 0.3 dB above S_a, below S_d
-    ahead = Neighbour(9, s_a + 0.3, 0.0)  # a higher id: not stretched from
-    assert s_a + 0.3 < s_d  # so dispersion is quiet and stretch decides
-    rays = (2.0,) * 16
-    inputs = Inputs(0.0, 0.0, 0.0, rays, 2.0, False, [ahead, behind], None, [behind])
-    decision = sets.run("BS1", inputs)
-    assert decision.behaviour == STRETCH and decision.positioning
-    assert decision.output.x > 0 and abs(decision.output.y) < 1e-9  # away from 2: ahead
-    weak = Neighbour(2, s_a, math.pi)  # down to S_a: the stretch is done (and no pull)
-    done = Inputs(0.0, 0.0, 0.0, rays, 2.0, False, [ahead, weak], None, [weak])
-    assert sets.run("BS1", done).behaviour == STOP
-
-
-def test_only_an_anchored_robot_that_is_not_retreating_stretches() -> None:
-    a = Anchoring(CFG, robot_id=5)
-    feed(a, {3: FLOOR + 10.0, 8: FLOOR + 10.0}, ticks=MIN_READINGS)
-    heard = [Neighbour(3, FLOOR + 10.0, 0.0), Neighbour(8, FLOOR + 10.0, 1.0)]
-    assert [n.id for n in a.stretch_from(heard)] == [3]
-    feed(a, {3: FLOOR - 5.0, 8: FLOOR + 10.0})  # its only lower link fell: it retreats
-    assert a.homing is not None and a.stretch_from(heard) == ()
-    off = Anchoring(CFG.model_copy(update={"anchor_stretch": False}), robot_id=5)
-    assert off.stretch_from(heard) == ()

@@ -18,7 +18,6 @@ DISPERSION = "dispersion"
 AGGREGATION = "aggregation"
 WALL_FOLLOWING = "wall-following"
 HOMING = "homing"  # beyond the paper: agent/behaviours/homing.py
-STRETCH = "stretch"  # beyond the paper: agent/behaviours/stretch.py
 STOP = "stop"  # BS1 with no behaviour active: the robot rests by choice
 
 
