@@ -22,10 +22,16 @@ floor by up to the margin) and turn back. Higher ids follow lower ids; lower ids
 A router that dies vanishes from the RSSI map (``neighbour_timeout_ticks``); a robot anchored
 only to it finds another lower-id neighbour or walks back until it hears one: recovery.
 
+Where the lower ids are: robots leave the spawn one at a time in id order
+(:mod:`agent.release`, ``anchor_release_s``), so the lower ids are, mostly, the routers already
+placed between a robot and the base, and id order becomes depth order. Without that, ids end up
+in random order over the floor and the swarm stays a dense mesh near the base.
+
 Reads: ``Observation.rssi`` (smoothed by :mod:`agent.neighbours`, raw for the margins),
-``Observation.odometry``, its own robot id. Parameters: ``anchor_link_m`` (the floor, as a
-free-space-equivalent distance), ``anchor_margin_sigmas``, ``anchor_margin_min_db``,
-``anchor_hysteresis_db``, ``anchor_redundancy``.
+``Observation.odometry``, its own robot id. Parameters: ``anchor_floor_dbm`` (the floor: the
+receiver's sensitivity) or else ``anchor_link_m`` (the floor as a free-space-equivalent
+distance), ``anchor_margin_sigmas``, ``anchor_margin_min_db``, ``anchor_hysteresis_db``,
+``anchor_redundancy``, ``anchor_release_s``.
 """
 
 from __future__ import annotations
