@@ -261,7 +261,7 @@ class ControllerConfig(_Frozen):
         1.0, ge=0, le=30, description="anchored: a retreat ends this far above floor + margin"
     )
     anchor_release_s: float = Field(
-        0.0, ge=0, le=3600, description="anchored: robot k leaves the spawn at (k - 1) x this"
+        20.0, ge=0, le=3600, description="anchored: robot k leaves the spawn at (k - 1) x this"
     )
     anchor_floor_dbm: float | None = Field(
         None, ge=-150, le=50, description="anchored: the link floor in dBm (None: anchor_link_m)"

@@ -172,9 +172,9 @@ def test_a_robot_driving_away_turns_back_before_its_only_anchor_link_breaks() ->
 
 
 def test_controller_in_anchored_mode_homes_when_its_anchor_fades() -> None:
-    cfg = ControllerConfig(exploration="anchored")
+    cfg = ControllerConfig(exploration="anchored", anchor_release_s=0.0)  # no wait to leave
     ctl = Controller(cfg, robot_id=3, seed=1, dt=DT)
-    far = FLOOR + 1.0  # below floor + the prior's 4.5 dB margin
+    far = FLOOR + 1.0  # below floor + the prior's 2 dB margin (2 x 3 dB x sqrt(0.2 / 1.8))
     rays = (2.0,) * 16
     for tick in range(5):
         obs = Observation(tick, tick * DT, (0.1, 0.0, 0.0), rays, 2.0, False, {1: far, 5: -45.0})
@@ -205,7 +205,7 @@ def test_robot_k_holds_until_k_minus_1_release_intervals_have_passed() -> None:
     assert _first_move_tick(30, cfg) is None  # 290 s: not within these 80 s
 
 
-def test_release_is_anchored_only_and_off_by_default() -> None:
-    assert _first_move_tick(4, CFG) == 0  # anchor_release_s = 0: everyone at once
+def test_release_is_anchored_only_and_zero_releases_everyone_at_once() -> None:
+    assert _first_move_tick(4, CFG.model_copy(update={"anchor_release_s": 0.0})) == 0
     paper = ControllerConfig(exploration="paper", anchor_release_s=10.0)
     assert _first_move_tick(4, paper) == 0
