@@ -45,8 +45,10 @@ def test_margin_follows_each_links_own_spread() -> None:
         m.hear(readings, readings)
     assert m.sigma(1) == pytest.approx(0.5, rel=0.35)
     assert m.sigma(2) == pytest.approx(4.0, rel=0.35)
-    assert m.margin(1) == CFG.anchor_margin_min_db  # 1.5 x 0.5 dB < the 1 dB floor
-    assert m.margin(2) == pytest.approx(1.5 * m.sigma(2))
+    a = CFG.rssi_smoothing
+    standard_error = math.sqrt(a / (2.0 - a))  # of the smoothed RSSI, per raw sigma
+    assert m.margin(1) == CFG.anchor_margin_min_db  # 1.5 x 0.17 dB < the 1 dB floor
+    assert m.margin(2) == pytest.approx(1.5 * standard_error * m.sigma(2))
 
 
 def test_margin_uses_the_prior_until_heard_enough_and_forgets_the_departed() -> None:
@@ -78,7 +80,7 @@ def test_only_lower_ids_anchor() -> None:
 
 def test_weak_lower_link_starts_a_retreat_that_ends_above_the_hysteresis() -> None:
     a = Anchoring(CFG, robot_id=3)
-    margin = 1.5 * CFG.rssi_sigma_db  # the prior's margin: 4.5 dB
+    margin = LinkMargins(CFG).margin(1)  # the prior's margin, before any reading
     feed(a, {1: FLOOR + margin + 0.1}, ticks=3)
     assert a.homing is None and a.may_explore()
     assert feed(a, {1: FLOOR + margin - 0.1}, in_bs2=True)  # BS2 is ended at once
@@ -170,11 +172,40 @@ def test_a_robot_driving_away_turns_back_before_its_only_anchor_link_breaks() ->
 
 
 def test_controller_in_anchored_mode_homes_when_its_anchor_fades() -> None:
-    cfg = ControllerConfig(exploration="anchored")
+    cfg = ControllerConfig(exploration="anchored", anchor_release_s=0.0)  # no wait to leave
     ctl = Controller(cfg, robot_id=3, seed=1, dt=DT)
-    far = FLOOR + 1.0  # below floor + the prior's 4.5 dB margin
+    far = FLOOR + 1.0  # below floor + the prior's 2 dB margin (2 x 3 dB x sqrt(0.2 / 1.8))
     rays = (2.0,) * 16
     for tick in range(5):
         obs = Observation(tick, tick * DT, (0.1, 0.0, 0.0), rays, 2.0, False, {1: far, 5: -45.0})
         ctl.step(obs)
     assert ctl.behaviour == "homing"
+
+
+# ------------------------------------------------------------------ staggered release
+
+
+def _first_move_tick(robot_id: int, cfg: ControllerConfig, ticks: int = 400) -> int | None:
+    """The first tick on which a robot crowded by close neighbours commands any motion."""
+    ctl = Controller(cfg, robot_id, seed=3, dt=DT)
+    rays = (2.0,) * 16
+    for tick in range(ticks):
+        crowd = {0: -45.0, 7: -44.0, 9: -43.0}  # all far closer than S_d: dispersion wants out
+        cmd = ctl.step(Observation(tick, tick * DT, STILL, rays, 2.0, False, crowd))
+        if cmd.linear != 0.0 or cmd.angular != 0.0:
+            return tick
+        assert ctl.behaviour == "wait"
+    return None
+
+
+def test_robot_k_holds_until_k_minus_1_release_intervals_have_passed() -> None:
+    cfg = CFG.model_copy(update={"anchor_release_s": 10.0})
+    assert _first_move_tick(1, cfg) == 0
+    assert _first_move_tick(4, cfg) == round(30.0 / DT)  # leaves at (4 - 1) x 10 s
+    assert _first_move_tick(30, cfg) is None  # 290 s: not within these 80 s
+
+
+def test_release_is_anchored_only_and_zero_releases_everyone_at_once() -> None:
+    assert _first_move_tick(4, CFG.model_copy(update={"anchor_release_s": 0.0})) == 0
+    paper = ControllerConfig(exploration="paper", anchor_release_s=10.0)
+    assert _first_move_tick(4, paper) == 0
