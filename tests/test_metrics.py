@@ -94,6 +94,20 @@ def test_connected_fraction_is_the_graphs_on_random_link_matrices() -> None:
         assert metrics.connected_fraction(link, alive) == expected
 
 
+def test_connected_fraction_follows_a_long_chain_and_stops_at_a_dead_router() -> None:
+    """One search level per hop: a 300-node chain is reached to its end, or up to a dead link."""
+    n = 300
+    link = np.zeros((n, n), dtype=bool)
+    hops = np.arange(n - 1)
+    link[hops, hops + 1] = link[hops + 1, hops] = True
+    alive = np.ones(n, dtype=bool)
+    assert metrics.connected_fraction(link, alive) == 1.0
+    alive[200] = False  # 1..199 reach the base, 201..299 do not
+    assert metrics.connected_fraction(link, alive) == 199 / 298
+    alive[0] = False  # no base: nobody is connected
+    assert metrics.connected_fraction(link, alive) == 0.0
+
+
 def test_deploy_time() -> None:
     t = [0, 10, 20, 30, 40, 50]
     c = [100, 300, 900, 960, 1010, 1000]

@@ -36,6 +36,18 @@ import numpy as np
 N_FEATURES = 256
 STATIC_CLIP_SIGMAS = 3.0
 _CHUNK = 2048  # positions (or pairs) per block: bounds memory at about 2048 * M complex
+# node pairs per block in node_pairs: 48 x 2M float32 = 96 KiB per gathered block, under
+# glibc's 128 KiB mmap threshold, so the blocks reuse heap memory instead of fresh pages
+_PAIR_BLOCK = 48
+try:  # einsum without its Python wrapper (the same C function np.einsum ends in)
+    from numpy._core.multiarray import c_einsum as _c_einsum
+except ImportError:  # pragma: no cover - other numpy layouts
+    _c_einsum = np.einsum
+
+
+def _rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot products ``sum_m a[k, m] b[k, m]``, as ``np.einsum("km,km->k")``."""
+    return _c_einsum("km,km->k", a, b)
 
 
 class ShadowField:
@@ -114,10 +126,16 @@ class ShadowField:
         """``S`` for node pairs (i[k], j[k]) given the nodes' features (computed if None).
 
         Row-wise dot products (einsum, no BLAS): a multi-threaded BLAS on matrices this small
-        costs more in its threads than in the arithmetic, worse on a loaded machine.
+        costs more in its threads than in the arithmetic, worse on a loaded machine. In blocks
+        of :data:`_PAIR_BLOCK` pairs: the gathered rows of all pairs at once are megabytes,
+        which glibc hands out as fresh mappings, and their page faults cost ~10 x the
+        arithmetic on this VM (2.3 ms against 0.2 ms for the office's 210 pairs).
         """
         f1, f2 = self.features(positions) if feats is None else feats
-        val = np.einsum("km,km->k", f1[i], f2[j]) + np.einsum("km,km->k", f1[j], f2[i])
+        val = np.empty(len(i), dtype=np.result_type(f1, f2))
+        for s in range(0, len(i), _PAIR_BLOCK):  # each row's own sum: the same bits in blocks
+            bi, bj = i[s : s + _PAIR_BLOCK], j[s : s + _PAIR_BLOCK]
+            val[s : s + _PAIR_BLOCK] = _rowdot(f1[bi], f2[bj]) + _rowdot(f1[bj], f2[bi])
         d = np.hypot(*(positions[i] - positions[j]).T)
         return val / self.norm(d)
 

@@ -84,12 +84,11 @@ def connected_to_base_fraction(graph: nx.Graph, robot_ids_alive: Iterable[int]) 
 def connected_fraction(link: np.ndarray, alive: np.ndarray) -> float:
     """``connected_to_base_fraction(link_graph(link, alive), alive routers)``, without the graph.
 
-    A breadth-first search from the base (node 0) on the link matrix: the episode samples this
-    every simulated second, and building the networkx graph took 4.6 ms of it at 100 bunched
-    robots, against 0.3 ms for the search.
+    A breadth-first search from the base (node 0) on the link matrix, one level per numpy
+    call: the episode samples this every simulated second, and building the networkx graph
+    took 4.6 ms of it at 100 bunched robots; scipy's csgraph search took 0.36 ms at 21 nodes
+    and 17 ms at 1,001 (mostly validating and converting the dense matrix), this 0.04 / 1.4 ms.
     """
-    from scipy.sparse.csgraph import breadth_first_order
-
     alive = np.asarray(alive, dtype=bool)
     link = np.asarray(link, dtype=bool)
     routers = np.flatnonzero(alive[1:]) + 1
@@ -97,8 +96,11 @@ def connected_fraction(link: np.ndarray, alive: np.ndarray) -> float:
         return 0.0
     ok = link & link.T & alive[:, None] & alive[None, :]
     reach = np.zeros(len(alive), dtype=bool)
-    if alive[0]:
-        reach[breadth_first_order(ok, 0, directed=False, return_predecessors=False)] = True
+    reach[0] = alive[0]
+    frontier = reach.copy()
+    while frontier.any():
+        frontier = ok[frontier].any(axis=0) & ~reach
+        reach |= frontier
     return int(reach[routers].sum()) / len(routers)
 
 
