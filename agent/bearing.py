@@ -84,6 +84,7 @@ def make_estimator(
         radio=NominalRadio(p0_dbm=config.p0_dbm),
         process_noise_m=config.max_speed_mps * dt,
         rng=rng,
+        kernel=config.pf_kernel,
     )
 
 
@@ -172,6 +173,7 @@ class ParticleBearings:
         radio: NominalRadio,
         process_noise_m: float,
         rng: np.random.Generator,
+        kernel: str = "numpy",
     ) -> None:
         self._p = particles
         self._sigma = rssi_sigma_db
@@ -185,6 +187,15 @@ class ParticleBearings:
         self.ids: list[int] = []
         self.positions = np.zeros((0, particles, 2))  # (K, P, 2), robot frame, metres
         self.weights = np.zeros((0, particles))  # (K, P), rows sum to 1
+        self._kernel = None
+        if kernel == "numba":  # imported only when asked for: numba costs ~0.3 s to import
+            from agent import pf_numba
+
+            self._kernel = pf_numba
+            values = {"q": process_noise_m, "slope": self._slope, "p0_dbm": radio.p0_dbm}
+            values |= {"sigma_db": rssi_sigma_db, "min_d2": self._min_d2}
+            values["max_sq"] = _MAX_SQUARED_RESIDUAL
+            self._params = np.array([values.get(name, 0.0) for name in pf_numba.PARAMS])
 
     def update(self, obs: Observation, present: Collection[int]) -> dict[int, float]:
         """Track membership, run one filter step, return the bearing of every present neighbour."""
@@ -202,6 +213,8 @@ class ParticleBearings:
         (its particles are then only predicted). Written for speed (one pass per operation,
         in place where it helps): it runs every tick on every robot.
         """
+        if self._kernel is not None:
+            return self._step_compiled(odometry, rssi)
         k, p = self.weights.shape
         w = self.weights
         # predict: p' = R(-dtheta) (p - d), as row vectors p @ R(dtheta) - d @ R(dtheta),
@@ -258,6 +271,37 @@ class ParticleBearings:
         # bearing of the weighted mean position
         mean = _einsum("kp,kpi->ki", w, pos)
         return np.arctan2(mean[:, 1], mean[:, 0])
+
+    def _step_compiled(self, odometry: tuple[float, float, float], rssi: np.ndarray) -> np.ndarray:
+        """:meth:`step` through :mod:`agent.pf_numba`, with the same random draws in the same order.
+
+        The draws stay here, on the robot's own generator, with the numpy step's calls and
+        shapes: the compiled kernels only do the arithmetic between them.
+        """
+        kernel = self._kernel
+        assert kernel is not None
+        k, p = self.weights.shape
+        pos = np.ascontiguousarray(self.positions)
+        w = np.ascontiguousarray(self.weights)
+        uniform = self._rng.random((k, p, 2))
+        self._params[:3] = odometry
+        degenerate = kernel.predict_weight(pos, w, uniform, rssi, self._params)
+        rows = np.flatnonzero(degenerate)
+        m = rows.size
+        offsets = self._rng.random(m) if m else np.zeros(0)
+        jitter = self._rng.normal(0.0, 1.0, (m, p, 2)) if m else np.zeros((0, p, 2))
+        if m:  # _ring's draws, in its order
+            d0 = np.asarray(self._radio.distance(rssi[rows]), dtype=float).reshape(-1, 1)
+            radius = np.exp(self._rng.normal(0.0, self._log_spread, (m, self._fresh)))
+            radius *= d0
+            angle = self._rng.uniform(-np.pi, np.pi, (m, self._fresh))
+        else:
+            radius = angle = np.zeros((0, self._fresh))
+        bearings = kernel.resample_bearings(
+            pos, w, rows, offsets, jitter, ROUGHENING, radius, angle
+        )
+        self.positions, self.weights = pos, w
+        return bearings
 
     def _membership(self, rssi: dict[int, float], present: Collection[int]) -> None:
         """Drop neighbours no longer present; start filters for new ones (which were just heard)."""

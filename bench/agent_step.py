@@ -1,11 +1,13 @@
 """Controller step time with k neighbours, pf and oracle bearings (DESIGN section 8).
 
-    python bench/agent_step.py [--json F] [--repeats N] [--gap-ms G]
+    python bench/agent_step.py [--json F] [--repeats N] [--gap-ms G] [--bearings B ...]
 
 Writes at least {"pf_20_neighbours_us", "oracle_20_neighbours_us"} (medians, microseconds).
 The observations are those of a robot driving and turning among k neighbours at 5-15 m.
 The "K = 12" rows cap the attended neighbours (``controller.bearing_max_neighbours``, as
 bench/lockstep.py does for N >= 50): 99 neighbours is a robot in a bunched crowd of 100.
+``pf-numba`` is the particle filter with ``controller.pf_kernel = "numba"`` (keys
+``pf_numba_*``; its kernels are loaded, or compiled, before the timing starts).
 
 ``--gap-ms G`` sleeps G ms before each timed step, as a robot's process waits between ticks
 (a 20-robot lockstep run ticks every 12-15 ms): the step then starts with cold caches, which on
@@ -27,6 +29,7 @@ from common.messages import Observation
 
 NEIGHBOURS = (1, 5, 20, 50, 99)
 CAPPED = ((99, 12),)  # (neighbours, K)
+BEARINGS = ("pf", "oracle", "pf-numba")
 
 
 def observations(k: int, n: int, seed: int = 0) -> list[Observation]:
@@ -48,7 +51,12 @@ def observations(k: int, n: int, seed: int = 0) -> list[Observation]:
 def bench(
     bearing: str, k: int, repeats: int, cap: int | None = None, gap_s: float = 0.0
 ) -> np.ndarray:
-    overrides = {"controller.bearing": bearing, "controller.bearing_max_neighbours": cap}
+    kernel = "numba" if bearing == "pf-numba" else "numpy"
+    overrides = {
+        "controller.bearing": bearing.partition("-")[0],
+        "controller.bearing_max_neighbours": cap,
+        "controller.pf_kernel": kernel,
+    }
     sc = scen.load("office").with_overrides(**overrides)
     ctl = Controller(sc.controller, 999, 1, sc.dt_s)
     obs = observations(k, repeats + 50)
@@ -63,15 +71,19 @@ def main() -> None:
     ap.add_argument("--json", type=Path)
     ap.add_argument("--repeats", type=int, default=2000)
     ap.add_argument("--gap-ms", type=float, default=0.0, help="idle before each step (cold)")
+    ap.add_argument(
+        "--bearings", nargs="+", choices=BEARINGS, default=["pf", "oracle"], help="the estimators"
+    )
     args = ap.parse_args()
     rows, figures = [], {"gap_ms": args.gap_ms}
-    for bearing in ("pf", "oracle"):
+    for bearing in args.bearings:
         cases = [(k, None) for k in NEIGHBOURS] + list(CAPPED)
         for k, cap in cases:
             t = bench(bearing, k, args.repeats, cap, args.gap_ms / 1e3) * 1e6
             med, p90 = float(np.median(t)), float(np.percentile(t, 90))
             suffix = "" if cap is None else f", K = {cap}"
-            key = f"{bearing}_{k}_neighbours" + ("" if cap is None else f"_k{cap}")
+            key = bearing.replace("-", "_") + f"_{k}_neighbours"
+            key += "" if cap is None else f"_k{cap}"
             rows.append((f"{bearing}, {k} neighbours{suffix}", med, p90))
             figures[f"{key}_us"] = round(med, 2)
             figures[f"{key}_p90_us"] = round(p90, 2)

@@ -177,6 +177,12 @@ class ControllerConfig(_Frozen):
     bearing: Literal["pf", "oracle"] = "pf"
     oracle_noise_deg: float = Field(10.0, ge=0, le=180)
     particles: int = Field(128, ge=8, le=4096)
+    pf_kernel: Literal["numpy", "numba"] = Field(
+        "numpy",
+        description="the particle filter's arithmetic: numpy (the reference, bit-identical "
+        "runs) or a numba-compiled kernel (agent/pf_numba.py: same random draws, ~1e-12 "
+        "different rounding, so runs differ; needs numba installed)",
+    )
     bearing_max_neighbours: int | None = Field(
         None,
         ge=1,

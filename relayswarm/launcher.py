@@ -35,7 +35,7 @@ from relayswarm.lifecycle import LAUNCHED_AT_ENV
 from relayswarm.processes import ProcessGroup
 from relayswarm.report import status_line
 from relayswarm.runconfig import RunOptions
-from relayswarm.spawner import SpawnerFailed
+from relayswarm.spawner import PRELOAD_ENV, SpawnerFailed
 
 __all__ = ["SPAWNER_ENV", "run_zenoh"]
 SPAWNER_ENV = "RELAYSWARM_SPAWNER"  # "0": one fresh interpreter per agent, no spawner
@@ -150,8 +150,9 @@ def run_zenoh(
             str(out_dir),
         ]
         world = group.spawn("world", None, args, env={LAUNCHED_AT_ENV: repr(launched_at)})
-        if use_spawner():
-            group.start_spawner()  # loads while the world starts
+        if use_spawner():  # loads while the world starts; the compiled filter too, if asked for
+            numba = scenario.controller.pf_kernel == "numba"
+            group.start_spawner({PRELOAD_ENV: "agent.pf_numba"} if numba else None)
         session = _open_client(observer, world.proc, world.log)
         _wait_world_token(session, run_id, world.proc, world.log)
         if watch is not None:

@@ -68,17 +68,18 @@ class ProcessGroup:
     def _env(self, env: dict[str, str] | None) -> dict[str, str]:
         return os.environ | {PARENT_ENV: str(os.getpid())} | (env or {})
 
-    def start_spawner(self) -> bool:
+    def start_spawner(self, env: dict[str, str] | None = None) -> bool:
         """Fork agents from a pre-loaded spawner from now on (it starts loading at once).
 
-        False (agents stay fresh interpreters) where this process cannot adopt them.
+        False (agents stay fresh interpreters) where this process cannot adopt them. ``env``:
+        added to the spawner's environment (e.g. ``RELAYSWARM_PRELOAD``).
         """
         if self.spawner is None:
             if not become_subreaper():
                 return False
             self._subreaper = True
             self.log_dir.mkdir(parents=True, exist_ok=True)
-            self.spawner = AgentSpawner(self.log_dir / "spawner.log", self._env(None))
+            self.spawner = AgentSpawner(self.log_dir / "spawner.log", self._env(env))
         return True
 
     def close_spawner(self, grace_s: float = 5.0) -> None:

@@ -30,6 +30,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import gc
+import importlib
 import json
 import os
 import queue
@@ -56,6 +57,9 @@ PRELOAD = (  # beside the CLI, which spawner_main imports
     "common.zenoh_config",
     "zenoh",
 )
+# more modules to pre-load, comma-separated (the launcher sets it for the scenario); each
+# one's warm_up(), if it has one, runs here too (agent.pf_numba: load the compiled kernels once)
+PRELOAD_ENV = "RELAYSWARM_PRELOAD"
 ADOPTION_TIMEOUT_S = 10.0
 _PR_SET_CHILD_SUBREAPER = 36
 
@@ -200,6 +204,10 @@ def main(entry: Entry) -> int:
     die_with_parent()
     for module in PRELOAD:
         __import__(module)
+    for name in filter(None, os.environ.get(PRELOAD_ENV, "").split(",")):
+        module = importlib.import_module(name)
+        if hasattr(module, "warm_up"):
+            module.warm_up()
     # The agents' garbage collector then leaves the pre-loaded objects alone instead of
     # touching (and so copying) every shared page on its first full collection.
     gc.freeze()
