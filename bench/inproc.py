@@ -1,13 +1,14 @@
 """In-process run speed: the default office scenario for a fixed number of ticks, by part.
 
     python bench/inproc.py [--json F] [--ticks T] [--robots N] [--scenario S] [--bearing B]
-                           [--radio PRESET]
+                           [--radio PRESET] [--pf-kernel numpy|numba]
 
 The loop is :func:`relayswarm.inproc.run_inproc`'s, with a CPU timer (``time.thread_time``)
 around each part of a tick: the world (observations, step, the episode's metrics, each also
 on its own), the robots' steps (``Controller.step``, all of them), and the codec (with
 ``--codec``: encoding and decoding every observation and command, as the in-process
-transport did before issue 16). ``--radio`` picks a channel preset, as ``run --radio``.
+transport did before issue 16). ``--radio`` picks a channel preset, as ``run --radio``;
+``--pf-kernel numba`` the compiled particle filter (its kernels load before the timing).
 Prints ticks per second (wall) and CPU ms per tick of each part, and writes them with
 ``--json F``. The first ``--warmup`` ticks are run but not timed. Run it on an idle machine,
 or say that it was not.
@@ -38,9 +39,12 @@ def run(
     warmup: int,
     codec: bool = False,
     radio: str | None = None,
+    pf_kernel: str = "numpy",
 ) -> dict:
     """Time ``ticks`` ticks after ``warmup`` untimed ones; CPU ms per tick by part."""
     overrides: dict[str, object] = {"max_time_s": 1e9}
+    if pf_kernel != "numpy":  # (the key is new: the bench still runs on older trees)
+        overrides["controller.pf_kernel"] = pf_kernel
     if robots is not None:
         overrides["robots"] = robots
     if bearing is not None:
@@ -96,6 +100,7 @@ def run(
         "robots": len(controllers),
         "bearing": sc.controller.bearing,
         "radio": sc.radio.preset,
+        "pf_kernel": pf_kernel,
         "ticks": ticks,
         "codec": codec,
         "ticks_per_s": round(ticks / wall, 1),
@@ -117,12 +122,21 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=200)
     ap.add_argument("--codec", action="store_true", help="the msgpack round trip, as before")
     ap.add_argument("--radio", help="a radio preset (e.g. measured-office), as run --radio")
+    ap.add_argument("--pf-kernel", choices=("numpy", "numba"), default="numpy")
     args = ap.parse_args()
     fig = run(
-        args.scenario, args.robots, args.bearing, args.ticks, args.warmup, args.codec, args.radio
+        args.scenario,
+        args.robots,
+        args.bearing,
+        args.ticks,
+        args.warmup,
+        args.codec,
+        args.radio,
+        args.pf_kernel,
     )
     print(
-        f"in-process {fig['scenario']}, {fig['robots']} robots, {fig['bearing']}, {fig['radio']}, "
+        f"in-process {fig['scenario']}, {fig['robots']} robots, {fig['bearing']} "
+        f"({fig['pf_kernel']}), {fig['radio']}, "
         f"{fig['ticks']} ticks (load {fig['load_average_1min']})"
     )
     print(f"{'ticks/s':<28}{fig['ticks_per_s']:>10.1f}")
