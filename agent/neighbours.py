@@ -35,6 +35,7 @@ from typing import Literal
 from agent.behaviours import Neighbour
 
 ClosestRule = Literal["closest-then-filter", "filter-then-closest"]
+_tuple_new = tuple.__new__
 
 
 class NeighbourTable:
@@ -90,9 +91,10 @@ class Ranked(list[Neighbour]):
 
 def ranked(smoothed: Mapping[int, float], bearings: Mapping[int, float]) -> Ranked:
     """``smoothed``'s neighbours with their bearings (0 when none yet), strongest first."""
-    # plain tuples sort in C, as in attended()
+    # plain tuples sort in C, as in attended(); tuple.__new__ builds each named tuple without
+    # the Python-level __new__ a NamedTuple call goes through (a third faster, same object)
     order = sorted([(-s, n) for n, s in smoothed.items()])
-    return Ranked([Neighbour(n, smoothed[n], bearings.get(n, 0.0)) for _, n in order])
+    return Ranked([_tuple_new(Neighbour, (n, smoothed[n], bearings.get(n, 0.0))) for _, n in order])
 
 
 def strongest(neighbours: Iterable[Neighbour], c: int) -> list[Neighbour]:
