@@ -107,6 +107,22 @@ def test_reciprocal_and_fixed_by_the_seed(field: ShadowField) -> None:
     assert np.allclose(field.node_pairs(nodes, i, j), field.pairs(nodes[i], nodes[j]), atol=1e-5)
 
 
+def test_node_pairs_in_blocks_are_the_whole_einsum_bit_for_bit() -> None:
+    """node_pairs sums each pair's row on its own (blocks of 48, for speed): the same bits as
+    one einsum over all pairs at once, which is what the world computed before the blocks."""
+    rng = np.random.default_rng(12)
+    field = ShadowField(4.0, [5, 3])
+    for n in (2, 21, 101, 400):
+        nodes = rng.uniform(-150.0, 150.0, (n, 2))
+        m = int(rng.integers(1, 3000))
+        i, j = rng.integers(0, n, m), rng.integers(0, n, m)
+        f1, f2 = field.features(nodes)
+        whole = np.einsum("km,km->k", f1[i], f2[j]) + np.einsum("km,km->k", f1[j], f2[i])
+        want = whole / field.norm(np.hypot(*(nodes[i] - nodes[j]).T))
+        got = field.node_pairs(nodes, i, j, (f1, f2))
+        assert got.dtype == want.dtype and np.array_equal(got, want)
+
+
 def measured(**over: object) -> RadioConfig:
     sc = scen.with_radio(scen.load("office"), "measured-office")
     return sc.radio.model_copy(update=over)
