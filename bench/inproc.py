@@ -99,7 +99,7 @@ def run(
         "scenario": scenario,
         "robots": len(controllers),
         "bearing": sc.controller.bearing,
-        "radio": sc.radio.preset,
+        "radio": getattr(sc.radio, "preset", "kind"),  # (older trees: no presets)
         "pf_kernel": pf_kernel,
         "ticks": ticks,
         "codec": codec,
