@@ -8,6 +8,7 @@ into dBm with :class:`common.radio.NominalRadio`, as the paper states them.
 
 from __future__ import annotations
 
+import importlib.util
 import tomllib
 from functools import cache
 from importlib import resources
@@ -183,6 +184,14 @@ class ControllerConfig(_Frozen):
         "runs) or a numba-compiled kernel (agent/pf_numba.py: same random draws, ~1e-12 "
         "different rounding, so runs differ; needs numba installed)",
     )
+
+    @field_validator("pf_kernel")
+    @classmethod
+    def _kernel_installed(cls, value: str) -> str:
+        if value == "numba" and importlib.util.find_spec("numba") is None:
+            raise ValueError("'numba' needs numba installed: pip install 'relayswarm[numba]'")
+        return value
+
     bearing_max_neighbours: int | None = Field(
         None,
         ge=1,

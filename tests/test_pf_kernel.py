@@ -9,6 +9,7 @@ The numpy kernel stays the default and does not import numba.
 from __future__ import annotations
 
 import gzip
+import importlib.util
 import math
 import subprocess
 import sys
@@ -25,8 +26,9 @@ from common import scenario as scen
 from common.messages import Observation, decode
 from common.radio import NominalRadio
 
-pytest.importorskip("numba")
-
+needs_numba = pytest.mark.skipif(
+    importlib.util.find_spec("numba") is None, reason="numba is not installed (the dev extras)"
+)
 STREAMS = Path(__file__).parent / "fixtures" / "streams"
 ROOT = Path(__file__).resolve().parents[1]
 RADIO = NominalRadio(-40.0)
@@ -43,6 +45,7 @@ def _copy_state(src: ParticleBearings, dst: ParticleBearings) -> None:
     dst._rng.bit_generator.state = src._rng.bit_generator.state
 
 
+@needs_numba
 def test_one_step_agrees_with_numpy_for_the_same_draws() -> None:
     """Same state, same generator state: the same step to 1e-9, and the same draws consumed.
 
@@ -94,6 +97,7 @@ def _bearing_errors_deg(stream: dict, kernel: str) -> np.ndarray:
     return np.degrees(errors)
 
 
+@needs_numba
 @pytest.mark.parametrize("index", range(4))
 def test_recorded_streams_give_the_numpy_filters_bearing_errors(index: int) -> None:
     """Replayed real observations: the same number of estimates, median and p90 error within 1°."""
@@ -113,6 +117,15 @@ def test_pf_kernel_is_validated() -> None:
     with pytest.raises(scen.ScenarioError, match=r"controller\.pf_kernel"):
         scen.load("office").with_overrides(**{"controller.pf_kernel": "fortran"})
     assert scen.load("office").controller.pf_kernel == "numpy"
+
+
+def test_numba_without_numba_installed_is_a_scenario_error(monkeypatch) -> None:
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "numba" else real(name, *a)
+    )
+    with pytest.raises(scen.ScenarioError, match=r"controller\.pf_kernel: .*pip install"):
+        scen.load("office").with_overrides(**{"controller.pf_kernel": "numba"})
 
 
 @pytest.mark.e2e
