@@ -25,6 +25,7 @@ from agent.controller import Controller
 from common import scenario as scen
 from common.messages import Observation, decode
 from common.radio import NominalRadio
+from tests.conftest import run_on_both_transports
 
 needs_numba = pytest.mark.skipif(
     importlib.util.find_spec("numba") is None, reason="numba is not installed (the dev extras)"
@@ -136,3 +137,15 @@ def test_the_numpy_kernel_does_not_import_numba() -> None:
         "assert 'numba' not in sys.modules, 'numba imported'"
     )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT, timeout=120)
+
+
+@needs_numba
+@pytest.mark.e2e
+def test_a_numba_run_is_the_same_over_zenoh_and_in_process(tmp_path: Path) -> None:
+    """Over zenoh (agents forked by the spawner, which loaded the kernels) as in process."""
+    scenario = tmp_path / "numba.toml"
+    scenario.write_text('base = "office"\nrobots = 5\n[controller]\npf_kernel = "numba"\n')
+    runs = run_on_both_transports(tmp_path, "--scenario", str(scenario), "--max-time", "40")
+    assert runs["zenoh"]["robots_final"] == runs["inproc"]["robots_final"]
+    assert runs["zenoh"]["coverage_series"] == runs["inproc"]["coverage_series"]
+    assert any(abs(r["x"]) + abs(r["y"]) > 0 for r in runs["inproc"]["robots_final"])
