@@ -44,7 +44,8 @@ importing filterpy pulls in scipy.stats (1.3 s of start-up in every agent proces
 
 Reads: ``Observation.rssi``, ``Observation.odometry``, ``Observation.bearing_truth`` (oracle).
 Parameters: ``bearing``, ``particles``, ``rssi_sigma_db``, ``p0_dbm``, ``max_speed_mps``,
-``oracle_noise_deg``.
+``oracle_noise_deg``, ``pf_kernel`` (``numpy``, the reference above, or ``numba``: the same
+step compiled by :mod:`agent.pf_numba`, with the same draws but its own rounding).
 """
 
 from __future__ import annotations
