@@ -82,6 +82,24 @@ def test_dead_nodes_and_islands() -> None:
     assert not metrics.biconnected(_graph(1, []))
 
 
+def test_coverage_discs_are_shapelys_point_buffers_bit_for_bit() -> None:
+    """coverage_geometry draws each disc as one ring moved to its centre: the buffer's bits."""
+    rng = np.random.default_rng(4)
+    for range_m in (0.5, 12.9, 20.0, 100.0):
+        r = metrics._area_true_radius(range_m)
+        for scale in (1.0, 500.0, 1e5):
+            pts = rng.uniform(-scale, scale, (500, 2))
+            buffered = shapely.buffer(shapely.points(pts), r, quad_segs=metrics.QUAD_SEGS)
+            moved = metrics._disc_at_origin(range_m)[None, :, :] + pts[:, None, :]
+            assert np.array_equal(shapely.get_coordinates(buffered).reshape(moved.shape), moved)
+    pts = rng.uniform(0.0, 60.0, (21, 2))
+    old = shapely.union_all(
+        shapely.buffer(shapely.points(pts), metrics._area_true_radius(20.0), quad_segs=32)
+    )
+    assert shapely.equals_exact(metrics.coverage_geometry(pts, 20.0, None), old, tolerance=0.0)
+    assert metrics.coverage_m2(pts, 20.0, None) == old.area
+
+
 def test_connected_fraction_is_the_graphs_on_random_link_matrices() -> None:
     """The episode's per-second search gives what the networkx graph gives, node for node."""
     rng = np.random.default_rng(8)

@@ -15,6 +15,7 @@ floor's share where a client would hear a router through the world's own channel
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -37,6 +38,20 @@ def _area_true_radius(range_m: float, quad_segs: int = QUAD_SEGS) -> float:
     return range_m * math.sqrt(2.0 * math.pi / (k * math.sin(2.0 * math.pi / k)))
 
 
+@functools.lru_cache(maxsize=16)
+def _disc_at_origin(range_m: float) -> np.ndarray:
+    """The ring of ``shapely.buffer`` of the origin (the area-true radius), (4 quad_segs + 1, 2).
+
+    GEOS buffers a point as ``(x + r cos a_k, y + r sin a_k)``, so a disc anywhere is this ring
+    plus its centre, bit for bit (``tests/test_metrics.py`` checks it on random points), and
+    adding is 3 x cheaper than buffering: the episode draws every router's disc each second.
+    """
+    disc = shapely.buffer(shapely.Point(0.0, 0.0), _area_true_radius(range_m), quad_segs=QUAD_SEGS)
+    ring = shapely.get_coordinates(disc)
+    ring.setflags(write=False)
+    return ring
+
+
 def coverage_geometry(
     points: np.ndarray, range_m: float, boundary: Polygon | None
 ) -> shapely.Geometry:
@@ -44,7 +59,7 @@ def coverage_geometry(
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
     if len(pts) == 0:
         return shapely.Polygon()
-    discs = shapely.buffer(shapely.points(pts), _area_true_radius(range_m), quad_segs=QUAD_SEGS)
+    discs = shapely.polygons(_disc_at_origin(range_m)[None, :, :] + pts[:, None, :])
     union = shapely.union_all(discs)
     return union if boundary is None else shapely.intersection(union, boundary)
 
