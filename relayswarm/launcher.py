@@ -35,7 +35,7 @@ from relayswarm.lifecycle import LAUNCHED_AT_ENV
 from relayswarm.options import RunOptions
 from relayswarm.processes import ProcessGroup
 from relayswarm.report import status_line
-from relayswarm.spawner import SpawnerFailed
+from relayswarm.spawner import PRELOAD_ENV, SpawnerFailed
 from worldserver.episode import parse_fail
 
 __all__ = ["SPAWNER_ENV", "run_zenoh"]
@@ -130,7 +130,7 @@ def run_zenoh(
             world_net += _flags("--connect", connect)
             agent_net = ["--connect", world_ep]
             observer = ZenohSettings(mode="client", connect=(world_ep,))
-        world = _spawn_world(group, opts, run_id, world_net, scenario.robots, out_dir, launched_at)
+        world = _spawn_world(group, opts, run_id, world_net, scenario, out_dir, launched_at)
         session = _open_client(observer, world.proc, world.log)
         _wait_world_token(session, run_id, world.proc, world.log)
         if watch is not None:
@@ -164,16 +164,17 @@ def _spawn_world(
     opts: RunOptions,
     run_id: str,
     world_net: list[str],
-    robots: int,
+    scenario: Scenario,
     out_dir: Path,
     launched_at: float,
 ) -> Any:
     """`relayswarm world` with the run's options; the spawner starts loading meanwhile."""
     args = ["world", *opts.as_args(), "--run-id", run_id, *world_net]
-    args += ["--expect", str(robots), "--out", str(out_dir)]
+    args += ["--expect", str(scenario.robots), "--out", str(out_dir)]
     world = group.spawn("world", None, args, env={LAUNCHED_AT_ENV: repr(launched_at)})
-    if use_spawner():
-        group.start_spawner()  # loads while the world starts
+    if use_spawner():  # loads while the world starts; the compiled filter too, if asked for
+        numba = scenario.controller.pf_kernel == "numba"
+        group.start_spawner({PRELOAD_ENV: "agent.pf_numba"} if numba else None)
     return world
 
 
