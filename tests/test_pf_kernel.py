@@ -149,3 +149,4 @@ def test_a_numba_run_is_the_same_over_zenoh_and_in_process(tmp_path: Path) -> No
     assert runs["zenoh"]["robots_final"] == runs["inproc"]["robots_final"]
     assert runs["zenoh"]["coverage_series"] == runs["inproc"]["coverage_series"]
     assert any(abs(r["x"]) + abs(r["y"]) > 0 for r in runs["inproc"]["robots_final"])
+    assert runs["zenoh"]["pf_kernel"] == runs["inproc"]["pf_kernel"] == "numba"  # told apart

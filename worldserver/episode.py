@@ -271,6 +271,7 @@ class Episode:
             "c": sc.controller.c,
             "bs2": sc.controller.bs2,
             "bearing": sc.controller.bearing,
+            "pf_kernel": sc.controller.pf_kernel,  # numba runs differ from numpy ones in the bits
             "closest_rule": sc.controller.closest_rule,
             "exploration": sc.controller.exploration,
             "seed": sc.seed,
