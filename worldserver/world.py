@@ -83,9 +83,9 @@ def grown_spawn(spawn: shapely.Polygon, n: int, per_robot_m2: float | None) -> s
 class World:
     """The simulated building with its robots; see the module docstring for the physics."""
 
-    def __init__(self, scenario: Scenario, map: MapLike, *, oracle: bool = False) -> None:
+    def __init__(self, scenario: Scenario, world_map: MapLike, *, oracle: bool = False) -> None:
         self.scenario = scenario
-        self.map = map
+        self.map = world_map
         self.oracle = oracle
         self.n_robots = scenario.robots
         self.robot_ids = range(1, scenario.robots + 1)
@@ -106,18 +106,18 @@ class World:
         self._edge_reach = self.radius + reach
         self._disc_reach = 2 * self.radius + reach
 
-        self.edges = map_edges(map)
+        self.edges = map_edges(world_map)
         self._edge_index = EdgeIndex(self.edges)
         # the static shadowing field is the building's: fixed by the seed and the map's name
-        self.channel_field_seed = [scenario.seed, 3, zlib.crc32(map.name.encode())]
-        self.channel = Channel(scenario.radio, list(map.solids), self.channel_field_seed)
+        self.channel_field_seed = [scenario.seed, 3, zlib.crc32(world_map.name.encode())]
+        self.channel = Channel(scenario.radio, list(world_map.solids), self.channel_field_seed)
 
         n = self.n_robots + 1
         self._spawn_rng = np.random.default_rng(scenario.seed)
         self._noise_rng = np.random.default_rng([scenario.seed, 1])
         self.positions = np.zeros((n, 2))
         self.theta = np.zeros(n)
-        self.positions[0] = map.base
+        self.positions[0] = world_map.base
         self.positions[1:] = self._sample_spawn()
         self.theta[1:] = self._spawn_rng.uniform(-np.pi, np.pi, self.n_robots)
         self.alive = np.ones(n, dtype=bool)
