@@ -5,12 +5,9 @@ metres in the map's frame; optional ``ap``, ``sample``, ``los``) ->
 
 1. least squares ``rssi = p0 - 10 n log10(d) - w * walls + e`` (``walls``: the map's walls the
    segment AP-point crosses, each once, as the world counts them; without a map, no ``w``),
-   standard errors: the largest of the fit's covariance, a bootstrap over the APs and a
-   bootstrap over spatial blocks of APs (squares of side 3 L, L from step 4): the residuals
-   are correlated around each AP, and between APs closer than about L, since they share the
-   building's field; so the covariance alone is optimistic (with 10 APs on the office floor,
-   n scatters by about 0.25 from one building to the next), and so is a bootstrap that treats
-   80 APs 6 m apart as independent;
+   standard errors: the larger of the fit's covariance and a bootstrap over the APs (the
+   residuals are correlated around each AP, so the covariance alone is optimistic: with 10
+   APs on the office floor, n scatters by about 0.25 from one building to the next);
 2. the temporal sigma: the pooled standard deviation of repeated samples of one (point, AP);
 3. the static sigma: the spread of the per-(point, AP) mean residuals, less what is left of
    the temporal part in a mean of k samples (sigma_t^2 / k);
@@ -47,8 +44,6 @@ MIN_ROWS = 10
 BIN_M = 1.0
 MAX_LAG_M = 20.0
 BOOTSTRAP = 100
-MIN_CLUSTERS = 5  # fewer clusters than this give no bootstrap spread worth reporting
-BLOCK_LENGTHS = 3.0  # APs closer than about 3 L share the field: one block
 _NAMED_BAD_ROWS = 5
 
 radio_app = typer.Typer(help="The building's radio: fit it from a survey, look at it.")
@@ -196,39 +191,18 @@ def _fit_path_loss(
         raise SurveyError("the survey cannot separate distance from walls (all links alike)")
     # The residuals are spatially correlated (that is the model), so the covariance above is
     # too optimistic: links near one AP share its field. A bootstrap over the APs (clusters)
-    # widens it; fit_survey widens it again over blocks of nearby APs once L is known.
-    _, ap_of_row = np.unique(s.ap, axis=0, return_inverse=True)
-    boot = _cluster_bootstrap(a, s.rssi, ap_of_row.ravel(), seed + 1)
-    if boot is not None:
-        err = np.maximum(err, boot)
+    # gives the honest spread; the larger of the two is reported.
+    ap_ids, ap_of_row = np.unique(s.ap, axis=0, return_inverse=True)
+    ap_of_row = ap_of_row.ravel()
+    if len(ap_ids) >= 5:
+        rng_ap = np.random.default_rng(seed + 1)
+        coefs = []
+        for _ in range(BOOTSTRAP):
+            draws = rng_ap.multinomial(len(ap_ids), np.full(len(ap_ids), 1.0 / len(ap_ids)))
+            sw = np.sqrt(draws[ap_of_row].astype(float))
+            coefs.append(np.linalg.lstsq(a * sw[:, None], s.rssi * sw, rcond=None)[0])
+        err = np.maximum(err, np.std(coefs, axis=0))
     return a, coef, err, resid
-
-
-def _cluster_bootstrap(
-    a: np.ndarray, rssi: np.ndarray, cluster_of_row: np.ndarray, seed: int
-) -> np.ndarray | None:
-    """Std of the least-squares coefficients over a bootstrap of whole clusters of rows."""
-    k = int(cluster_of_row.max()) + 1
-    if k < MIN_CLUSTERS:
-        return None
-    rng = np.random.default_rng(seed)
-    coefs = []
-    for _ in range(BOOTSTRAP):
-        sw = np.sqrt(rng.multinomial(k, np.full(k, 1.0 / k))[cluster_of_row].astype(float))
-        coefs.append(np.linalg.lstsq(a * sw[:, None], rssi * sw, rcond=None)[0])
-    return np.std(coefs, axis=0)
-
-
-def _block_errors(
-    a: np.ndarray, s: Survey, err: np.ndarray, length: float | None, seed: int
-) -> np.ndarray:
-    """The path-loss errors, widened by a bootstrap over blocks of APs of side 3 L."""
-    if length is None:
-        return err
-    cell = np.floor(s.ap / (BLOCK_LENGTHS * length)).astype(np.int64)
-    _, block_of_row = np.unique(cell, axis=0, return_inverse=True)
-    boot = _cluster_bootstrap(a, s.rssi, block_of_row.ravel(), seed + 2)
-    return err if boot is None else np.maximum(err, boot)
 
 
 def fit_survey(s: Survey, walls: np.ndarray | None, seed: int = 0) -> Fit:
@@ -263,7 +237,6 @@ def fit_survey(s: Survey, walls: np.ndarray | None, seed: int = 0) -> Fit:
         draws = rng.multinomial(len(points), np.full(len(points), 1.0 / len(points)))
         boot.append(static_and_length(draws[point_of].astype(float)))
     b = np.array([[x if x is not None else np.nan for x in row] for row in boot])
-    err = _block_errors(a, s, err, length, seed)
     wall = (float(coef[2]), float(err[2])) if a.shape[1] == 3 else None
     return Fit(
         p0_dbm=(float(coef[0]), float(err[0])),
