@@ -4,17 +4,24 @@ fit (issue 12, DESIGN section 3): a survey CSV ``x,y,ap_x,ap_y,rssi_dbm`` (one r
 metres in the map's frame; optional ``ap``, ``sample``, ``los``) ->
 
 1. least squares ``rssi = p0 - 10 n log10(d) - w * walls + e`` (``walls``: the map's walls the
-   segment AP-point crosses, each once, as the world counts them; without a map, no ``w``),
-   standard errors: the larger of the fit's covariance and a bootstrap over the APs (the
-   residuals are correlated around each AP, so the covariance alone is optimistic: with 10
-   APs on the office floor, n scatters by about 0.25 from one building to the next);
+   segment AP-point crosses, each once, as the world counts them; without a map, no ``w``);
 2. the temporal sigma: the pooled standard deviation of repeated samples of one (point, AP);
 3. the static sigma: the spread of the per-(point, AP) mean residuals, less what is left of
    the temporal part in a mean of k samples (sigma_t^2 / k);
 4. the decorrelation length L: for each AP, the correlation of the static residuals of two
    receiver points against their separation, in 1 m bins up to 20 m, fitted by
    ``exp(-d / L)`` (weighted least squares, pairs per bin as weights);
-5. uncertainties of 2-4 by a bootstrap over the surveyed points (100 resamples).
+5. uncertainties of 1-4 by a parametric bootstrap: 100 surveys at the survey's own links,
+   their residual drawn from the fitted model (the world's own static field
+   :class:`~worldserver.field.ShadowField` with the fitted sigma and L, plus the temporal
+   sigma per sample), fitted again by 1-4; each error is the spread of its figure over them
+   (for 1, at least the fit's covariance). The residuals are correlated (links near one AP,
+   and APs closer than a few L, share the building's field), which a covariance or a
+   bootstrap over APs or points cannot know; the simulation knows it by construction. On
+   surveys drawn from known channels 90-100 % of the fits land within twice their reported
+   error, with the median error 0.8-1.6 x the error actually made
+   (tests/test_radio_fit.py::test_reported_errors_are_honest_over_many_buildings). Without
+   a measurable L the static part is simulated uncorrelated (optimistic if it is not).
 
 Rows that cannot be used (a missing or non-numeric field, a non-finite value, an AP at the
 point itself) are counted and named in one line; a file with no usable survey exits 2 with one
@@ -43,7 +50,9 @@ OPTIONAL = ("ap", "sample", "los")
 MIN_ROWS = 10
 BIN_M = 1.0
 MAX_LAG_M = 20.0
-BOOTSTRAP = 100
+BOOTSTRAP = 100  # simulated surveys for the errors
+_SIM_BLOCK = 1 << 20  # point-AP field values per block of a simulated survey
+_SIM_CHUNK = 20  # simulated surveys fitted at once
 _NAMED_BAD_ROWS = 5
 
 radio_app = typer.Typer(help="The building's radio: fit it from a survey, look at it.")
@@ -173,80 +182,132 @@ class Fit:
 
 
 def _fit_path_loss(
-    s: Survey, walls: np.ndarray | None, seed: int
+    s: Survey, walls: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Least squares of P(1 m), the exponent (and dB per wall): design, coefficients, their
-    errors (the larger of the covariance and an AP bootstrap), residuals."""
+    errors from the fit's covariance (a floor: these residuals are correlated, see
+    :func:`_simulate`), residuals."""
     d = np.hypot(*(s.point - s.ap).T)
     cols = [np.ones(len(s)), -10.0 * np.log10(d)]
     if walls is not None and walls.any():
         cols.append(-walls)
     a = np.column_stack(cols)
+    if np.linalg.matrix_rank(a) < a.shape[1]:
+        raise SurveyError("the survey cannot separate distance from walls (all links alike)")
     coef, *_ = np.linalg.lstsq(a, s.rssi, rcond=None)
     resid = s.rssi - a @ coef
     dof = max(len(s) - a.shape[1], 1)
     cov = np.linalg.pinv(a.T @ a) * float(resid @ resid) / dof
-    err = np.sqrt(np.diag(cov))
-    if np.linalg.matrix_rank(a) < a.shape[1]:
-        raise SurveyError("the survey cannot separate distance from walls (all links alike)")
-    # The residuals are spatially correlated (that is the model), so the covariance above is
-    # too optimistic: links near one AP share its field. A bootstrap over the APs (clusters)
-    # gives the honest spread; the larger of the two is reported.
-    ap_ids, ap_of_row = np.unique(s.ap, axis=0, return_inverse=True)
-    ap_of_row = ap_of_row.ravel()
-    if len(ap_ids) >= 5:
-        rng_ap = np.random.default_rng(seed + 1)
-        coefs = []
-        for _ in range(BOOTSTRAP):
-            draws = rng_ap.multinomial(len(ap_ids), np.full(len(ap_ids), 1.0 / len(ap_ids)))
-            sw = np.sqrt(draws[ap_of_row].astype(float))
-            coefs.append(np.linalg.lstsq(a * sw[:, None], s.rssi * sw, rcond=None)[0])
-        err = np.maximum(err, np.std(coefs, axis=0))
-    return a, coef, err, resid
+    return a, coef, np.sqrt(np.diag(cov)), resid
 
 
-def fit_survey(s: Survey, walls: np.ndarray | None, seed: int = 0) -> Fit:
-    """Every figure of the model from one survey (see the module docstring)."""
-    a, coef, err, resid = _fit_path_loss(s, walls, seed)
+class _Links:
+    """The survey's distinct (point, AP) links, and the residual statistics of steps 2-4."""
 
-    # per (point, AP) link: mean residual, sample count, within spread
-    key = np.column_stack([s.point, s.ap])
-    uniq, inv, count = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    inv = inv.ravel()
-    mean = np.bincount(inv, weights=resid) / count
-    within = np.bincount(inv, weights=(resid - mean[inv]) ** 2)
-    repeated = (count > 1).any()
-    temporal_var = within.sum() / (count - 1).sum() if repeated else 0.0
-    points, point_of = np.unique(uniq[:, 0:2], axis=0, return_inverse=True)
-    point_of = point_of.ravel()
-    pairs = _lag_pairs(uniq)
+    def __init__(self, s: Survey) -> None:
+        from scipy import sparse
 
-    def static_and_length(w: np.ndarray) -> tuple[float, float | None, float]:
-        """Static sigma, L and temporal sigma with weights ``w`` per link (a bootstrap draw)."""
-        total = w.sum()
-        mu = float(w @ mean) / total
-        var = float(w @ (mean - mu) ** 2) / total - float(w @ (temporal_var / count)) / total
-        var = max(var, 0.0)
-        t = float(w @ within) / max(float(w @ (count - 1)), 1.0)
-        return math.sqrt(var), _length(pairs, w, mean - mu, var), math.sqrt(t)
+        key = np.column_stack([s.point, s.ap])
+        self.uniq, inv, self.count = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+        self.inv = inv.ravel()
+        self.repeated = bool((self.count > 1).any())
+        k = len(self.uniq)
+        self._mean = sparse.csr_array(  # the per-link mean of a per-row array, as a product
+            (1.0 / self.count[self.inv], (self.inv, np.arange(len(s)))), shape=(k, len(s))
+        )
+        i, j, b = _lag_pairs(self.uniq)
+        nbins = int(MAX_LAG_M / BIN_M)
+        self._bins = [  # pair (i, j) of each lag bin, so the bin's sum of r_i r_j is r.(B r)
+            sparse.csr_array((np.ones(int(n.sum())), (i[n], j[n])), shape=(k, k))
+            for n in (b == m for m in range(nbins))
+        ]
+        self._pairs = np.bincount(b, minlength=nbins).astype(float)
 
-    sigma, length, temporal_sd = static_and_length(np.ones(len(uniq)))
-    rng = np.random.default_rng(seed)
-    boot = []  # bootstrap over the surveyed receiver points (all the links of a drawn point)
-    for _ in range(BOOTSTRAP):
-        draws = rng.multinomial(len(points), np.full(len(points), 1.0 / len(points)))
-        boot.append(static_and_length(draws[point_of].astype(float)))
-    b = np.array([[x if x is not None else np.nan for x in row] for row in boot])
+    def stats(self, resid: np.ndarray) -> np.ndarray:
+        """(static sigma, L, temporal sigma) of path-loss residuals ``resid`` (rows, m): one
+        row per column of ``resid`` (m draws at once), NaN where L is not measurable."""
+        mean = self._mean @ resid  # (links, m)
+        within = ((resid - mean[self.inv]) ** 2).sum(axis=0)
+        temporal_var = within / (self.count - 1).sum() if self.repeated else 0.0 * within
+        r = mean - mean.mean(axis=0)
+        var = np.maximum((r**2).mean(axis=0) - temporal_var * np.mean(1.0 / self.count), 0.0)
+        num = np.array([(r * (b @ r)).sum(axis=0) for b in self._bins])  # (bins, m)
+        lengths = [_length(num[:, c], self._pairs, float(var[c])) for c in range(len(var))]
+        return np.column_stack([np.sqrt(var), lengths, np.sqrt(temporal_var)])
+
+
+def _simulate(
+    s: Survey, a: np.ndarray, links: _Links, model: np.ndarray, seed: int, draws: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Parametric bootstrap: ``draws`` surveys at this survey's own links, drawn from
+    the fitted model's residual (a static field of the fitted sigma and L, the world's
+    :class:`~worldserver.field.ShadowField`, plus the temporal part per sample) and fitted
+    again. Returns the path-loss coefficients' deviations (draws, k) and the fitted
+    (static sigma, L, temporal sigma) of each draw (draws, 3; NaN where L is not
+    measurable). The least squares are linear, so a draw's coefficients less the fitted
+    ones are ``pinv(A) e`` for its residual ``e``, whatever the fitted coefficients.
+
+    The products are einsums, not BLAS: OpenBLAS's threads spin on a loaded machine and made
+    a (3 x 77k) by (77k x 20) product take 1.9 s instead of 5 ms here."""
+    from worldserver.field import STATIC_CLIP_SIGMAS, ShadowField, clipped
+
+    sigma, length, temporal_sd = (float(v) for v in model)
+    pinv = np.linalg.pinv(a)
+    pts, p_of = np.unique(links.uniq[:, 0:2], axis=0, return_inverse=True)
+    aps, a_of = np.unique(links.uniq[:, 2:4], axis=0, return_inverse=True)
+    p_of, a_of = p_of.ravel(), a_of.ravel()
+    dist = np.hypot(*(links.uniq[:, 0:2] - links.uniq[:, 2:4]).T)
+    block = max(1, _SIM_BLOCK // len(aps))
+    rng = np.random.default_rng([seed, 1])
+
+    def static(r: int) -> np.ndarray:
+        """One draw of the static field at every link, in dB."""
+        if sigma <= 0:
+            return np.zeros(len(dist))
+        if math.isnan(length):  # no measurable correlation: an uncorrelated static part
+            z = rng.standard_normal(len(dist))
+            return sigma * np.clip(z, -STATIC_CLIP_SIGMAS, STATIC_CLIP_SIGMAS)
+        field = ShadowField(length, [seed, 2, r])
+        p1, p2 = field.features(pts)
+        q1, q2 = field.features(aps)
+        g = np.empty(len(dist))
+        for lo in range(0, len(pts), block):  # S(p, q) of a block of points and all APs
+            at = np.flatnonzero((p_of >= lo) & (p_of < lo + block))
+            sub = np.einsum("pm,qm->pq", p1[lo : lo + block], q2)
+            sub += np.einsum("qm,pm->pq", q1, p2[lo : lo + block])
+            g[at] = sub[p_of[at] - lo, a_of[at]]
+        return clipped(g / field.norm(dist), sigma)
+
+    coefs, stats = [], []
+    for lo in range(0, draws, _SIM_CHUNK):  # draws in chunks: bounded memory
+        chunk = range(lo, min(lo + _SIM_CHUNK, draws))
+        e = np.column_stack([static(r)[links.inv] for r in chunk])
+        e += rng.normal(0.0, temporal_sd, e.shape)
+        c = np.einsum("kr,rm->km", pinv, e)
+        coefs.append(c.T)
+        stats.append(links.stats(e - np.einsum("rk,km->rm", a, c)))
+    return np.concatenate(coefs), np.concatenate(stats)
+
+
+def fit_survey(s: Survey, walls: np.ndarray | None, seed: int = 0, draws: int = BOOTSTRAP) -> Fit:
+    """Every figure of the model from one survey (see the module docstring); ``draws``
+    simulated surveys give the errors."""
+    a, coef, cov_err, resid = _fit_path_loss(s, walls)
+    links = _Links(s)
+    model = links.stats(resid[:, None])[0]
+    sigma, length, temporal_sd = (float(v) for v in model)
+    coefs, boot = _simulate(s, a, links, model, seed, draws)
+    err = np.maximum(cov_err, np.std(coefs, axis=0))
     wall = (float(coef[2]), float(err[2])) if a.shape[1] == 3 else None
     return Fit(
         p0_dbm=(float(coef[0]), float(err[0])),
         exponent=(float(coef[1]), float(err[1])),
         wall_db=wall,
-        static_sigma_db=(sigma, float(np.nanstd(b[:, 0]))),
-        decorrelation_m=None if length is None else (length, float(np.nanstd(b[:, 1]))),
-        temporal_sigma_db=(temporal_sd, float(np.std(b[:, 2]))) if repeated else None,
+        static_sigma_db=(sigma, float(np.nanstd(boot[:, 0]))),
+        decorrelation_m=None if math.isnan(length) else (length, float(np.nanstd(boot[:, 1]))),
+        temporal_sigma_db=(temporal_sd, float(np.std(boot[:, 2]))) if links.repeated else None,
         rows=len(s),
-        links=len(uniq),
+        links=len(links.uniq),
     )
 
 
@@ -273,22 +334,15 @@ def _lag_pairs(links: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.concatenate(out_i), np.concatenate(out_j), np.concatenate(out_b)
 
 
-def _length(
-    pairs: tuple[np.ndarray, np.ndarray, np.ndarray], w: np.ndarray, r: np.ndarray, var: float
-) -> float | None:
-    """L of exp(-d / L) fitted to the residuals' correlation against receiver separation."""
-    i, j, b = pairs
-    nbins = int(MAX_LAG_M / BIN_M)
-    if var <= 0 or not len(i):
-        return None
-    pw = w[i] * w[j]
-    num = np.bincount(b, weights=pw * r[i] * r[j], minlength=nbins)
-    cnt = np.bincount(b, weights=pw, minlength=nbins)
-    use = cnt >= 10
-    if use.sum() < 3:
-        return None
-    centre = (np.arange(nbins) + 0.5) * BIN_M
-    rho = num[use] / cnt[use] / var
+def _length(num: np.ndarray, pairs: np.ndarray, var: float) -> float:
+    """L of exp(-d / L) fitted to the residuals' correlation against receiver separation:
+    ``num`` the sum of r_i r_j per 1 m bin of separation, ``pairs`` the pairs in each; NaN
+    when it cannot be measured."""
+    use = pairs >= 10
+    if var <= 0 or use.sum() < 3:
+        return math.nan
+    centre = (np.arange(len(pairs)) + 0.5) * BIN_M
+    rho = num[use] / pairs[use] / var
     from scipy.optimize import curve_fit
 
     try:
@@ -297,11 +351,11 @@ def _length(
             centre[use],
             rho,
             p0=(4.0,),
-            sigma=1.0 / np.sqrt(cnt[use]),
+            sigma=1.0 / np.sqrt(pairs[use]),
             bounds=(0.05, 1000.0),
         )
     except (RuntimeError, ValueError):
-        return None
+        return math.nan
     return float(length)
 
 

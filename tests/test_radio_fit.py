@@ -44,24 +44,15 @@ def write_survey(
 
 
 MEASURED = scen.with_radio(scen.load("office"), "measured-office").radio
+# a longer L: 80 APs on the office are about L apart and share the field
+L6 = MEASURED.model_copy(
+    update={"path_loss_exponent": 2.8, "static_sigma_db": 4.0, "decorrelation_m": 6.0}
+)
 
 
 @pytest.mark.parametrize(
     "radio",
-    [
-        MEASURED,
-        pytest.param(
-            MEASURED.model_copy(
-                update={"path_loss_exponent": 2.8, "static_sigma_db": 4.0, "decorrelation_m": 6.0}
-            ),
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="bug: the AP bootstrap treats APs as independent, but 80 APs on the "
-                "office are about L = 6 m apart and share the field; n comes back 2.64 for 2.8 "
-                "with a reported error of 0.035",
-            ),
-        ),
-    ],
+    [MEASURED, L6],
     ids=["measured-office", "n2.8-sigma4-L6"],
 )
 def test_fit_recovers_the_channel_it_was_drawn_from(tmp_path: Path, radio: RadioConfig) -> None:
@@ -95,6 +86,50 @@ def test_few_aps_widen_the_uncertainty_of_n(tmp_path: Path) -> None:
         s = read_survey(f)
         errs.append(fit_survey(s, walls_crossed(s.point, s.ap, "office")).exponent[1])
     assert errs[0] > 0.05 and errs[0] > 1.5 * errs[1]  # the covariance alone: about 0.017
+
+
+CALIBRATION_SEEDS = range(100, 120)
+
+
+@pytest.mark.parametrize(
+    ("radio", "n_aps"),
+    [(MEASURED, 20), (L6, 20), (MEASURED, 10)],
+    ids=["measured-office-20aps", "n2.8-sigma4-L6-20aps", "measured-office-10aps"],
+)
+def test_reported_errors_are_honest_over_many_buildings(
+    tmp_path: Path, radio: RadioConfig, n_aps: int
+) -> None:
+    """The judge of the fit's uncertainty: over 20 buildings (seeds) drawn from a known
+    channel, |fit - truth| < 2 x its reported error for at least 80 % of them (95 % for an
+    honest Gaussian error), and the median reported error under twice the RMS error that
+    was actually made (honest, not merely wide). 40 simulated surveys per fit instead of the
+    CLI's 100 keep it cheap (the errors' own scatter is then about 11 %).
+
+    Measured (seeds 100-119, one sample per link on the office's 2.5 m grid, 40 draws; load
+    6-8 on the 2-core machine: 27 s, 49 s and 43 s), share within 2 x error, median error,
+    RMS error made: measured-office, 20 APs: p0 1.00, 1.48, 0.96 dB; n 1.00, 0.125, 0.077;
+    n 2.8 / sigma 4 / L 6, 20 APs: p0 1.00, 1.44, 1.25 dB; n 0.95, 0.120, 0.121;
+    measured-office, 10 APs: p0 1.00, 1.83, 1.37 dB; n 1.00, 0.157, 0.144.
+    """
+    f = tmp_path / "survey.csv"
+    truth = {"p0": radio.p0_dbm, "n": radio.path_loss_exponent}
+    got: dict[str, list[tuple[float, float]]] = {k: [] for k in truth}
+    for seed in CALIBRATION_SEEDS:
+        write_survey(f, radio, seed=seed, samples=1, n_aps=n_aps)
+        s = read_survey(f)
+        fit = fit_survey(s, walls_crossed(s.point, s.ap, "office"), draws=40)
+        got["p0"].append(fit.p0_dbm)
+        got["n"].append(fit.exponent)
+    for key, value in truth.items():
+        fitted, err = np.array(got[key]).T
+        miss = np.abs(fitted - value)
+        within = float(np.mean(miss < 2 * err))
+        rms = float(np.sqrt(np.mean(miss**2)))
+        print(
+            f"{key}: within 2 x err {within:.2f}, median err {np.median(err):.3f}, rms {rms:.3f}",
+        )
+        assert within >= 0.8, (key, within)
+        assert np.median(err) < 2 * rms, (key, float(np.median(err)), rms)
 
 
 @pytest.mark.e2e
