@@ -18,10 +18,11 @@ metres in the map's frame; optional ``ap``, ``sample``, ``los``) ->
    (for 1, at least the fit's covariance). The residuals are correlated (links near one AP,
    and APs closer than a few L, share the building's field), which a covariance or a
    bootstrap over APs or points cannot know; the simulation knows it by construction. On
-   surveys drawn from known channels 90-100 % of the fits land within twice their reported
-   error, with the median error 0.8-1.6 x the error actually made
-   (tests/test_radio_fit.py::test_reported_errors_are_honest_over_many_buildings). Without
-   a measurable L the static part is simulated uncorrelated (optimistic if it is not).
+   surveys drawn from known channels, 95-100 % of the fits of p0 and n land within twice
+   their reported error (80-100 % for sigma and L), the median error 0.8-1.6 x the RMS
+   error actually made (tests/test_radio_fit.py, test_reported_errors_are_honest_...; the
+   bootstraps before gave 65 % for n). Without a measurable L the static part is simulated
+   uncorrelated (optimistic if it is not).
 
 Rows that cannot be used (a missing or non-numeric field, a non-finite value, an AP at the
 point itself) are counted and named in one line; a file with no usable survey exits 2 with one
