@@ -3,6 +3,7 @@ safety rules, and the real agent runner driving a fake ROS 2 robot over real zen
 
 from __future__ import annotations
 
+import functools
 import math
 import signal
 import struct
@@ -14,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.drivers import registry
+from agent.drivers import registry, ros2
 from agent.drivers.ros2 import (
     LASER_SCAN,
     ODOMETRY,
@@ -39,7 +40,7 @@ from agent.drivers.ros2 import (
 from agent.drivers.wifi import StaticRssi
 from agent.runner import run
 from common.messages import Command
-from common.zenoh_config import free_tcp_port
+from common.zenoh_config import ZenohSettings, free_tcp_port
 from tests.conftest import CLI, wait_for
 from tests.fake_ros2_robot import FakeRos2Robot
 
@@ -320,6 +321,45 @@ def test_motors_only_move_between_activate_and_deactivate(endpoint: str) -> None
     got = [(t.linear, t.angular) for t in robot.twists()]
     assert got[:4] == [(0.0, 0.0), (0.2, 0.5), (0.0, 0.0), (0.0, 0.0)]
     assert driver.stats.suppressed == 2
+
+
+def test_a_stop_is_not_dropped_when_the_queue_to_the_base_is_full(
+    endpoint: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """deactivate()'s stop reaches the base even when zenoh's queue to it is full.
+
+    Moves may be dropped under congestion (the next one replaces them); a stop may not, and
+    nothing repeats it once the driver is inactive. On a loaded machine zenoh's tx thread
+    sometimes does not run within the 1 ms a droppable put waits for room, so the stop after
+    a move was lost (test_motors_only_move_... timed out waiting for four twists once, at
+    load 5). Here the driver's link has one batch and no wait, which makes the loss likely
+    enough to see: with stops as droppable as moves, 8 of 10 bursts of that test delivered
+    only their first twist, and 4 of 5 runs of this one with 3 cycles instead of 10 failed.
+    """
+    tight = {
+        "transport/link/tx/queue/size/data": 1,
+        "transport/link/tx/queue/congestion_control/drop/wait_before_drop": 0,
+    }
+    monkeypatch.setattr(ros2, "ZenohSettings", functools.partial(ZenohSettings, extra=tight))
+    robot = FakeRos2Robot(endpoint).start()
+    driver = Ros2Driver(config(endpoint), StaticRssi({}))
+
+    def stops() -> int:
+        return sum((t.linear, t.angular) == (0.0, 0.0) for t in robot.twists())
+
+    try:
+        driver.open()
+        for k in range(10):
+            driver.activate()
+            driver.write(Command(1, 2 * k, 0.2, 0.5))  # two moves fill the queue
+            driver.write(Command(1, 2 * k + 1, 0.2, 0.5))
+            driver.deactivate()
+        wait_for(lambda: stops() >= 10, 5, "the ten stops of deactivate")
+    finally:
+        driver.close()
+        robot.stop()
+    last = robot.twists()[-1]
+    assert (last.linear, last.angular) == (0.0, 0.0)
 
 
 def test_a_robot_has_a_single_owner(endpoint: str) -> None:

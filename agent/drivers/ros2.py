@@ -329,7 +329,8 @@ class Ros2Driver:
         self._lock = threading.Lock()  # the publisher and the motor state
         self._session: Any = None
         self._entities: list[Any] = []
-        self._cmd_pub: Any = None
+        self._cmd_pub: Any = None  # moves: dropped under congestion, the next one replaces it
+        self._stop_pub: Any = None  # stops: never dropped (see open())
         self._tel_pub: Any = None
         self._active = False
         self._stopped = True  # the last twist sent was a stop (or none was sent)
@@ -389,6 +390,18 @@ class Ros2Driver:
                 express=True,
             )
             self._entities.append(self._cmd_pub)
+            # A stop must not be dropped: with DROP, zenoh gives a put 1 ms to find room in the
+            # link's queue (two batches; express puts take one each), so a stop right after a
+            # move or two (deactivate, a stale sensor) was lost whenever the tx thread was not
+            # scheduled within 1 ms on a loaded machine, and nothing repeats a stop once
+            # inactive: the base kept the last move. Same key and queue, so order is kept.
+            self._stop_pub = s.declare_publisher(
+                self.keys["cmd_vel"],
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE,
+                express=True,
+            )
+            self._entities.append(self._stop_pub)
             if cfg.telemetry_key is not None:
                 self._tel_pub = s.declare_publisher(cfg.telemetry_key)
                 self._entities.append(self._tel_pub)
@@ -472,7 +485,7 @@ class Ros2Driver:
                     pass
         finally:
             self._entities.clear()
-            self._cmd_pub = self._tel_pub = None
+            self._cmd_pub = self._stop_pub = self._tel_pub = None
             if self._session is not None:
                 self._session.close()
             self._session = None
@@ -507,13 +520,15 @@ class Ros2Driver:
     def _put_twist(self, linear: float, angular: float) -> None:
         # caller holds self._lock
         payload = encode_twist(self._store, linear, angular)
+        stop = linear == 0.0 and angular == 0.0
+        pub = self._stop_pub if stop else self._cmd_pub
         if self.config.ros.convention == "rmw_zenoh":
             self._seq += 1
-            self._cmd_pub.put(payload, attachment=rmw_attachment(self._seq, self._gid))
+            pub.put(payload, attachment=rmw_attachment(self._seq, self._gid))
         else:
-            self._cmd_pub.put(payload)
+            pub.put(payload)
         self.stats.twists += 1
-        self._stopped = linear == 0.0 and angular == 0.0
+        self._stopped = stop
         if self._stopped:
             self._last_stop_sent = time.monotonic()
 
