@@ -115,9 +115,9 @@ def test_reported_errors_are_honest_over_many_buildings(
     CLI's 100 keep it cheap (the errors' own scatter is then about 11 %).
 
     Measured at 15:45 UTC (seeds 100-119, one sample per link on the office's 2.5 m grid;
-    107 s for the three cases at load 7 on the 2-core machine): share within 2 x error,
-    median reported error, RMS error made, for the AP/point bootstraps this replaced (100
-    resamples) -> the parametric bootstrap (40 draws):
+    the three cases took 107 s at load 7 on the 2-core machine, 32 s at load 5.7 at 15:56):
+    share within 2 x error, median reported error, RMS error made, for the AP/point
+    bootstraps this replaced (100 resamples) -> the parametric bootstrap (40 draws):
     measured-office, 20 APs: p0 1.00 1.07 -> 1.00 1.48, RMS 0.96 dB; n 1.00 0.095 -> 1.00
       0.125, RMS 0.077; sigma 0.60 0.047 -> 1.00 0.098, RMS 0.099; L 0.60 0.12 -> 0.90
       0.33, RMS 0.31 m;
