@@ -79,15 +79,14 @@ def test_fit_recovers_the_channel_it_was_drawn_from(tmp_path: Path, radio: Radio
 
 @pytest.mark.xfail(
     strict=True,
-    reason="the bar is not one an honest error meets on this survey: the parametric bootstrap "
-    "gives 0.118 for 10 APs and 0.106 for 80 (ratio 1.11); the world's own scatter of n over "
-    "200 fields at these two geometries is 0.157 and 0.098 (ratio 1.60, barely over 1.5), and "
-    "this 10-AP survey fits L = 3.03 m for a true 4, so a plug-in error is 25 % short here; "
-    "over 30 buildings n scattered 0.139 with 10 APs and 0.094 with 80 (1.47). See "
-    "test_reported_errors_are_honest_over_many_buildings for the honest check",
+    reason="bug: the parametric bootstrap plugs in the fitted L and does not carry L's own "
+    "uncertainty; this 10-AP survey fits L = 3.03 m for a true 4, so its error of n is 0.118 "
+    "where the world's scatter of n over 200 fields at this geometry is 0.157 (80 APs: 0.106 "
+    "reported, 0.098 true); the ratio is 1.11 where the truth's is 1.60. The many-building "
+    "check is test_reported_errors_are_honest_over_many_buildings",
 )
 def test_few_aps_widen_the_uncertainty_of_n(tmp_path: Path) -> None:
-    """Ten APs: the AP bootstrap, not the optimistic covariance, sets the error of n."""
+    """Ten APs on the floor leave n less certain than eighty: the error must say so."""
     f = tmp_path / "survey.csv"
     errs = []
     for n_aps in (10, 80):
