@@ -121,12 +121,14 @@ class OracleBearings:
         )
         # Python floats, not numpy scalars (3x faster a neighbour): the same IEEE sums, and
         # float % is numpy's remainder (fmod, then the divisor's sign), so the same bits
+        pi, two_pi, last = math.pi, _TWO_PI, self._last
         out: dict[int, float] = {}
         for nid, e in zip(ids, noise, strict=True):
-            if nid in truth:
-                out[nid] = (truth[nid] + e + math.pi) % _TWO_PI - math.pi
-            elif nid in self._last:  # not in the truth this tick: carry it through our own turn
-                out[nid] = (self._last[nid] - dtheta + math.pi) % _TWO_PI - math.pi
+            b = truth.get(nid)
+            if b is not None:
+                out[nid] = (b + e + pi) % two_pi - pi
+            elif nid in last:  # not in the truth this tick: carry it through our own turn
+                out[nid] = (last[nid] - dtheta + pi) % two_pi - pi
         self._last = out
         return dict(out)
 

@@ -53,6 +53,7 @@ from agent.behaviours.collision_avoidance import collision_avoidance
 from agent.behaviours.dispersion import dispersion
 from agent.behaviours.random_walk import RandomWalk
 from agent.behaviours.wall_following import WallFollower
+from agent.neighbours import Ranked
 from common.scenario import ControllerConfig
 
 BS0 = "BS0"
@@ -143,7 +144,11 @@ class BehaviourSets:
 
     def _bs1(self, inputs: Inputs) -> Decision:
         cfg = self._cfg
-        too_close = any(n.rssi > self.s_rw for n in inputs.neighbours)
+        neighbours = inputs.neighbours
+        if isinstance(neighbours, Ranked):  # strongest first: the strongest decides
+            too_close = bool(neighbours) and neighbours[0].rssi > self.s_rw
+        else:
+            too_close = any(n.rssi > self.s_rw for n in neighbours)
         walk = self.random_walk.step(inputs.t, inputs.heading, triggered=too_close)
         ca = self._avoid(inputs)
         sat = cfg.force_saturation_db

@@ -90,7 +90,8 @@ class Controller:
         neighbours = ranked(tracked, self._estimates)  # strongest first: selections slice it
 
         acq = self._acquiescence
-        strong = sum(1 for s in smoothed.values() if s >= self._s_a)
+        s_a = self._s_a
+        strong = len([s for s in smoothed.values() if s >= s_a])
         tether = self._tether
         if tether.observe(obs.odometry, smoothed, in_bs2=self._set == BS2, rssi=obs.rssi):
             acq.abort()

@@ -30,12 +30,15 @@ Reads: ``Observation.tick``, ``Observation.rssi``. Parameters: ``rssi_smoothing`
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from itertools import repeat
+from operator import itemgetter
 from typing import Literal
 
 from agent.behaviours import Neighbour
 
 ClosestRule = Literal["closest-then-filter", "filter-then-closest"]
 _tuple_new = tuple.__new__
+_rssi = itemgetter(1)  # Neighbour.rssi, as a C key function
 
 
 class NeighbourTable:
@@ -91,10 +94,26 @@ class Ranked(list[Neighbour]):
 
 def ranked(smoothed: Mapping[int, float], bearings: Mapping[int, float]) -> Ranked:
     """``smoothed``'s neighbours with their bearings (0 when none yet), strongest first."""
-    # plain tuples sort in C, as in attended(); tuple.__new__ builds each named tuple without
-    # the Python-level __new__ a NamedTuple call goes through (a third faster, same object)
-    order = sorted([(-s, n) for n, s in smoothed.items()])
-    return Ranked([_tuple_new(Neighbour, (n, smoothed[n], bearings.get(n, 0.0))) for _, n in order])
+    # Built in id order, then sorted by RSSI alone, descending: the sort is stable (reverse=True
+    # keeps equal keys in their order), so ties stay lower id first, the order of sorting
+    # (-rssi, id) tuples, but the comparisons are of floats, not of tuples (a quarter faster).
+    # map() over tuple.__new__ builds each named tuple in C, without the Python-level __new__
+    # a NamedTuple call goes through; it is the same object.
+    ids = sorted(smoothed)
+    out = Ranked(
+        map(
+            _tuple_new,
+            repeat(Neighbour),
+            zip(
+                ids,
+                map(smoothed.__getitem__, ids),
+                map(bearings.get, ids, repeat(0.0)),
+                strict=True,
+            ),
+        )
+    )
+    out.sort(key=_rssi, reverse=True)
+    return out
 
 
 def strongest(neighbours: Iterable[Neighbour], c: int) -> list[Neighbour]:

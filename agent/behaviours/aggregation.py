@@ -10,8 +10,8 @@ Inactive (None) when no selected neighbour satisfies S < S_a.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
+from math import cos, sin
 
 from agent.behaviours import Neighbour, Vector
 from agent.neighbours import ClosestRule, select
@@ -29,6 +29,7 @@ def aggregation(
     chosen = select(neighbours, c, rule, lambda s: s < s_a)
     if not chosen:
         return None
-    fx = sum(m_a * (s_a - n.rssi) * math.cos(n.bearing) for n in chosen)
-    fy = sum(m_a * (s_a - n.rssi) * math.sin(n.bearing) for n in chosen)
+    # lists, not generators: a generator resumes once a term, at c = 4 most of the cost
+    fx = sum([m_a * (s_a - rssi) * cos(bearing) for _, rssi, bearing in chosen])
+    fy = sum([m_a * (s_a - rssi) * sin(bearing) for _, rssi, bearing in chosen])
     return Vector(fx, fy, saturation)

@@ -10,8 +10,8 @@ Inactive (None) when no selected neighbour satisfies S > S_d.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
+from math import cos, sin
 
 from agent.behaviours import Neighbour, Vector
 from agent.neighbours import ClosestRule, select
@@ -29,6 +29,7 @@ def dispersion(
     chosen = select(neighbours, c, rule, lambda s: s > s_d)
     if not chosen:
         return None
-    fx = sum(-m_d * (n.rssi - s_d) * math.cos(n.bearing) for n in chosen)
-    fy = sum(-m_d * (n.rssi - s_d) * math.sin(n.bearing) for n in chosen)
+    # lists, not generators: a generator resumes once a term, at c = 4 most of the cost
+    fx = sum([-m_d * (rssi - s_d) * cos(bearing) for _, rssi, bearing in chosen])
+    fy = sum([-m_d * (rssi - s_d) * sin(bearing) for _, rssi, bearing in chosen])
     return Vector(fx, fy, saturation)
