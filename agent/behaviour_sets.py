@@ -151,21 +151,24 @@ class BehaviourSets:
             too_close = any(n.rssi > self.s_rw for n in neighbours)
         walk = self.random_walk.step(inputs.t, inputs.heading, triggered=too_close)
         ca = self._avoid(inputs)
-        sat = cfg.force_saturation_db
-        agg = aggregation(inputs.neighbours, self.s_a, cfg.m_a, cfg.c, cfg.closest_rule, sat)
-        disp = dispersion(inputs.neighbours, self.s_d, cfg.m_d, cfg.c, cfg.closest_rule, sat)
+        home = inputs.home
+        if walk is None and home is None:
+            # the forces can matter only here (they rank below homing and random-walk), and
+            # they are pure: dispersion is computed only when aggregation is inactive
+            c, rule, sat = cfg.c, cfg.closest_rule, cfg.force_saturation_db
+            name, force = AGGREGATION, aggregation(neighbours, self.s_a, cfg.m_a, c, rule, sat)
+            if force is None:
+                name, force = DISPERSION, dispersion(neighbours, self.s_d, cfg.m_d, c, rule, sat)
+            if ca is not None:
+                return Decision(COLLISION_AVOIDANCE, ca, interrupted=force is not None)
+            if force is not None:
+                return Decision(name, force, positioning=True)
+            return Decision(STOP, None)
         if ca is not None:
-            wanted = walk is None and inputs.home is None and (agg is not None or disp is not None)
-            return Decision(COLLISION_AVOIDANCE, ca, interrupted=wanted)
-        if inputs.home is not None:
-            return Decision(HOMING, inputs.home)
-        if walk is not None:
-            return Decision(RANDOM_WALK, walk)
-        if agg is not None:
-            return Decision(AGGREGATION, agg, positioning=True)
-        if disp is not None:
-            return Decision(DISPERSION, disp, positioning=True)
-        return Decision(STOP, None)
+            return Decision(COLLISION_AVOIDANCE, ca)
+        if home is not None:
+            return Decision(HOMING, home)
+        return Decision(RANDOM_WALK, walk)
 
     def _bs2(self, inputs: Inputs) -> Decision:
         follow = self.wall_follower.step(inputs.proximity, inputs.dtheta)

@@ -37,10 +37,11 @@ def to_velocity(output: Output | None, config: ControllerConfig) -> Velocity:
 
 
 def _vector_to_velocity(vec: Vector, config: ControllerConfig) -> Velocity:
-    norm = vec.norm
+    x, y, saturation = vec  # Vector.norm and .angle, without two property calls
+    norm = math.hypot(x, y)
     if norm == 0.0:
         return Velocity(0.0, 0.0)
-    error = vec.angle
+    error = math.atan2(y, x)
     omega = _clip(config.heading_gain * error, config.max_turn_rps)
-    speed = config.max_speed_mps * min(1.0, norm / vec.saturation) * max(0.0, math.cos(error))
+    speed = config.max_speed_mps * min(1.0, norm / saturation) * max(0.0, math.cos(error))
     return Velocity(speed, omega)
