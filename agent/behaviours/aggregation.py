@@ -29,7 +29,11 @@ def aggregation(
     chosen = select(neighbours, c, rule, lambda s: s < s_a)
     if not chosen:
         return None
-    # lists, not generators: a generator resumes once a term, at c = 4 most of the cost
-    fx = sum([m_a * (s_a - rssi) * cos(bearing) for _, rssi, bearing in chosen])
-    fy = sum([m_a * (s_a - rssi) * sin(bearing) for _, rssi, bearing in chosen])
+    # one loop, each term's magnitude once: the same left-to-right sum, from 0.0, as sum() of
+    # floats on Python 3.11 (3.12's sum() compensates), at a third less cost for c = 4
+    fx = fy = 0.0
+    for _, rssi, bearing in chosen:
+        magnitude = m_a * (s_a - rssi)
+        fx += magnitude * cos(bearing)
+        fy += magnitude * sin(bearing)
     return Vector(fx, fy, saturation)
