@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 
+from agent.behaviour_sets import BS1, BehaviourSets, Inputs
 from agent.behaviours import Neighbour, Vector, Velocity
 from agent.behaviours.aggregation import aggregation
 from agent.behaviours.collision_avoidance import collision_avoidance, ray_angles
@@ -19,7 +20,7 @@ from agent.behaviours.dispersion import dispersion
 from agent.behaviours.random_walk import RandomWalk
 from agent.behaviours.wall_following import Phase, WallFollower
 from agent.motion import to_velocity
-from agent.neighbours import NeighbourTable, select, strongest
+from agent.neighbours import NeighbourTable, Ranked, ranked, select, strongest
 from common.scenario import ControllerConfig
 
 CFG = ControllerConfig()
@@ -74,6 +75,26 @@ NEIGHBOURS = [_n(1, -50.0, 0.0), _n(2, -55.0, 90.0), _n(3, -70.0, 180.0), _n(4, 
 def test_strongest_orders_by_rssi_then_id() -> None:
     tied = [_n(7, -60.0, 0.0), _n(2, -60.0, 0.0), _n(5, -50.0, 0.0)]
     assert [n.id for n in strongest(tied, 2)] == [5, 2]
+
+
+def test_ranked_is_strongest_first_with_ties_by_lower_id_whatever_the_table_order() -> None:
+    # ranked() sorts id-ordered neighbours by RSSI alone and relies on the sort's stability
+    # for the ties: it must give the order of sorting (-rssi, id), from any insertion order
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        ids = rng.permutation(40)[: rng.integers(0, 25)].tolist()
+        levels = rng.choice([-50.0, -60.0, -61.5], size=len(ids))  # many ties
+        rssi = {
+            n: float(v) + (0.0 if rng.random() < 0.5 else float(rng.normal()))
+            for n, v in zip(ids, levels, strict=True)
+        }
+        bearings = {n: float(rng.uniform(-3, 3)) for n in ids if rng.random() < 0.8}
+        got = ranked(rssi, bearings)
+        assert isinstance(got, Ranked)
+        want = sorted(rssi, key=lambda n: (-rssi[n], n))
+        assert [n.id for n in got] == want
+        assert all(n.rssi == rssi[n.id] and n.bearing == bearings.get(n.id, 0.0) for n in got)
+        assert strongest(got, 3) == strongest(list(got)[::-1], 3)  # the slice equals the sort
 
 
 def test_closest_then_filter_takes_the_c_strongest_first() -> None:
@@ -343,3 +364,25 @@ def test_wall_following_hugs_the_wall_and_goes_through_the_door() -> None:
     # the door is ~8 m along the wall: most robots take it the first time they pass it
     assert len(through) >= 8
     assert float(np.median(through)) < 45.0
+
+
+def test_bs1_decides_the_same_on_a_ranked_list_and_on_a_plain_one() -> None:
+    # BS1 reads "too close" off the first of a Ranked list, and any() of a plain one; both,
+    # walking and bouncing with the same random stream, must give the same decisions
+    s_a, _, s_rw = CFG.thresholds_dbm()
+    a = BehaviourSets(CFG, np.random.default_rng(7), 0.2)
+    b = BehaviourSets(CFG, np.random.default_rng(7), 0.2)
+    rng = np.random.default_rng(8)
+    seen = set()
+    for tick in range(600):
+        k = int(rng.integers(0, 8))
+        rssi = {n: float(rng.uniform(s_a - 3.0, s_rw + 1.0)) for n in range(k)}
+        neighbours = ranked(rssi, {n: float(rng.uniform(-3, 3)) for n in range(k)})
+        prox = tuple(float(v) for v in rng.uniform(0.1, 2.0, 16))
+        home = Vector(1.0, 0.0) if rng.random() < 0.1 else None
+        args = (0.2 * tick, 0.0, 0.0, prox, 2.0, bool(rng.random() < 0.05))
+        da = a.run(BS1, Inputs(*args, neighbours, home))
+        db = b.run(BS1, Inputs(*args, list(neighbours)[::-1], home))
+        assert da == db, f"tick {tick}"
+        seen.add(da.behaviour)
+    assert len(seen) >= 5  # the inputs reach every branch: walk, forces, avoidance, homing
