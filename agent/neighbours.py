@@ -78,8 +78,9 @@ def attended(smoothed: Mapping[int, float], k: int | None) -> Mapping[int, float
     """The k strongest of ``smoothed`` (ties: lower id), in its order; all of it if k is None."""
     if k is None or len(smoothed) <= k:
         return smoothed
-    # plain tuples sort in C: faster than heapq.nsmallest with a key function, same order
-    keep = {n for _, n in sorted([(-s, n) for n, s in smoothed.items()])[:k]}
+    # ids in order, then a stable sort by RSSI alone, as in ranked(): the order of sorting
+    # (-rssi, id) tuples (ties: lower id), with float comparisons instead of tuple ones
+    keep = set(sorted(sorted(smoothed), key=smoothed.__getitem__, reverse=True)[:k])
     return {n: s for n, s in smoothed.items() if n in keep}
 
 

@@ -20,7 +20,7 @@ from agent.behaviours.dispersion import dispersion
 from agent.behaviours.random_walk import RandomWalk
 from agent.behaviours.wall_following import Phase, WallFollower
 from agent.motion import to_velocity
-from agent.neighbours import NeighbourTable, Ranked, ranked, select, strongest
+from agent.neighbours import NeighbourTable, Ranked, attended, ranked, select, strongest
 from common.scenario import ControllerConfig
 
 CFG = ControllerConfig()
@@ -77,7 +77,7 @@ def test_strongest_orders_by_rssi_then_id() -> None:
     assert [n.id for n in strongest(tied, 2)] == [5, 2]
 
 
-def test_ranked_is_strongest_first_with_ties_by_lower_id_whatever_the_table_order() -> None:
+def test_ranked_and_attended_are_strongest_first_ties_lower_id_whatever_the_table_order() -> None:
     # ranked() sorts id-ordered neighbours by RSSI alone and relies on the sort's stability
     # for the ties: it must give the order of sorting (-rssi, id), from any insertion order
     rng = np.random.default_rng(3)
@@ -95,6 +95,8 @@ def test_ranked_is_strongest_first_with_ties_by_lower_id_whatever_the_table_orde
         assert [n.id for n in got] == want
         assert all(n.rssi == rssi[n.id] and n.bearing == bearings.get(n.id, 0.0) for n in got)
         assert strongest(got, 3) == strongest(list(got)[::-1], 3)  # the slice equals the sort
+        kept = attended(rssi, 5)  # the same order decides who is attended, in table order
+        assert list(kept) == [n for n in rssi if n in want[:5]]
 
 
 def test_closest_then_filter_takes_the_c_strongest_first() -> None:
