@@ -59,6 +59,11 @@ class Attempt(Enum):
     INTERRUPTED = "interrupted"
 
 
+# Python 3.11 finds an enum member through its class at ~0.1 us a look-up, and update() names
+# them every tick: plain module names for the hot path
+_NONE, _DRIVE, _INTERRUPTED = Attempt.NONE, Attempt.DRIVE, Attempt.INTERRUPTED
+
+
 class Acquiescence:
     """The motivation's value and the attempt awaiting its odometry verdict."""
 
@@ -90,9 +95,9 @@ class Acquiescence:
         dt = self._dt
         if bs2_running:
             self.value = max(0.0, self.value - self._decay * dt)
-        elif self._attempt is Attempt.INTERRUPTED:
+        elif self._attempt is _INTERRUPTED:
             self.value += dt
-        elif self._attempt is Attempt.DRIVE and self._commanded >= self._min_speed:
+        elif self._attempt is _DRIVE and self._commanded >= self._min_speed:
             progress = min(max(forward_dx / (self._commanded * dt), 0.0), 1.0)
             self.value += dt * (1.0 - min(1.0, progress / self._progress_ok))
         if strong_neighbours < self._min_neighbours:
@@ -104,7 +109,7 @@ class Acquiescence:
             if bs2_running and not self._aborted:  # this BS2 episode is over
                 self._threshold = min(self._threshold * self._growth, self._max_threshold)
         self._aborted = False
-        self._attempt = Attempt.NONE
+        self._attempt = _NONE
         self._commanded = 0.0
         return self.value
 
