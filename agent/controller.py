@@ -33,6 +33,7 @@ from agent.tether import Tether
 from common.messages import Command, Observation, Telemetry
 from common.scenario import ControllerConfig
 
+_tuple_new = tuple.__new__
 WAIT = "wait"  # held in the spawn until its release time (agent/release.py)
 
 
@@ -104,15 +105,18 @@ class Controller:
         chosen = choose_set(self._set, bool(smoothed), reached, acq.exhausted(), self.config.bs2)
         if chosen == BS2 and self._set != BS2:
             tether.start_episode(smoothed)
-        inputs = Inputs(
-            obs.t,
-            self._heading,
-            dtheta,
-            obs.proximity,
-            obs.proximity_max_m,
-            obs.bumper,
-            neighbours,
-            tether.direction(neighbours),
+        inputs = _tuple_new(  # Inputs(...) without its Python-level __new__: the same tuple
+            Inputs,
+            (
+                obs.t,
+                self._heading,
+                dtheta,
+                obs.proximity,
+                obs.proximity_max_m,
+                obs.bumper,
+                neighbours,
+                tether.direction(neighbours),
+            ),
         )
         if chosen != self._set:
             self._sets.enter(chosen, inputs)

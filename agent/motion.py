@@ -19,6 +19,8 @@ import math
 from agent.behaviours import Output, Vector, Velocity
 from common.scenario import ControllerConfig
 
+_tuple_new = tuple.__new__
+
 
 def _clip(value: float, limit: float) -> float:
     return max(-limit, min(limit, value))
@@ -44,4 +46,4 @@ def _vector_to_velocity(vec: Vector, config: ControllerConfig) -> Velocity:
     error = math.atan2(y, x)
     omega = _clip(config.heading_gain * error, config.max_turn_rps)
     speed = config.max_speed_mps * min(1.0, norm / saturation) * max(0.0, math.cos(error))
-    return Velocity(speed, omega)
+    return _tuple_new(Velocity, (speed, omega))  # Velocity(speed, omega), built in C

@@ -16,6 +16,8 @@ from math import cos, sin
 from agent.behaviours import Neighbour, Vector
 from agent.neighbours import ClosestRule, select
 
+_tuple_new = tuple.__new__
+
 
 def aggregation(
     neighbours: Sequence[Neighbour],
@@ -36,4 +38,4 @@ def aggregation(
         magnitude = m_a * (s_a - rssi)
         fx += magnitude * cos(bearing)
         fy += magnitude * sin(bearing)
-    return Vector(fx, fy, saturation)
+    return _tuple_new(Vector, (fx, fy, saturation))  # Vector(fx, fy, saturation), built in C
