@@ -86,6 +86,10 @@ class Decision(NamedTuple):
     interrupted: bool = False  # collision-avoidance overrides a wanted aggregation/dispersion
 
 
+_RESTING = Decision(STOP, None)  # tuples are immutable: one for every tick that rests
+_tuple_new = tuple.__new__
+
+
 def choose_set(
     current: str, has_neighbours: bool, reached: bool, exhausted: bool, bs2_enabled: bool
 ) -> str:
@@ -161,9 +165,9 @@ class BehaviourSets:
                 name, force = DISPERSION, dispersion(neighbours, self.s_d, cfg.m_d, c, rule, sat)
             if ca is not None:
                 return Decision(COLLISION_AVOIDANCE, ca, interrupted=force is not None)
-            if force is not None:
-                return Decision(name, force, positioning=True)
-            return Decision(STOP, None)
+            if force is not None:  # Decision(name, force, positioning=True), built in C
+                return _tuple_new(Decision, (name, force, True, False))
+            return _RESTING
         if ca is not None:
             return Decision(COLLISION_AVOIDANCE, ca)
         if home is not None:

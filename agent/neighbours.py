@@ -88,8 +88,9 @@ class Ranked(list[Neighbour]):
     """Neighbours already in :func:`strongest` order: strongest first, ties by the lower id.
 
     The controller ranks its neighbours once a tick (:func:`ranked`); the force behaviours'
-    selections of such a list are slices instead of a sort each (ids are unique, so the order
-    is total and any correct sort gives this one).
+    selections of such a list are slices instead of a sort each, and BS1's random-walk trigger
+    (any neighbour above S_rw) reads its first (ids are unique, so the order is total and any
+    correct sort gives this one).
     """
 
 

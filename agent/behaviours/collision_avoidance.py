@@ -38,8 +38,9 @@ def collision_avoidance(
 ) -> Vector | None:
     """Unit vector away from the obstacles nearer than avoid_distance_m, or None when clear."""
     # the usual case, in plain Python: no bump, every ray clear (a NaN never counts as near,
-    # and Python's min() returns a number only when it is the least of the non-NaN ones)
-    if not bumper and min(proximity, default=math.inf) >= avoid_distance_m:
+    # and Python's min() returns a number only when it is the least of the non-NaN ones);
+    # no ``default=`` for the empty ring: parsing that keyword costs min() more than 16 rays
+    if not bumper and (len(proximity) == 0 or min(proximity) >= avoid_distance_m):
         return None
     ranges = np.asarray(proximity, dtype=float)
     near = ranges < avoid_distance_m
