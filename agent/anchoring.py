@@ -1,8 +1,10 @@
 """Id-ordered anchoring (beyond the paper, ``exploration = "anchored"``): connected by construction.
 
 The rule. Robot k is *anchored* while it hears at least one neighbour with a LOWER id (the
-ground station, id 0, counts) whose smoothed RSSI is at or above the link floor plus that
-link's margin (:mod:`agent.link_margin`). Those neighbours are its anchors.
+ground station, id 0, counts) whose level is at or above the link floor plus that link's
+margin (:mod:`agent.link_margin`). A link's level is its smoothed RSSI, capped by what the
+share of ticks it is heard on implies (:mod:`agent.reception`: near the floor, readings below
+sensitivity never arrive, so the RSSI alone reads too high). Those neighbours are its anchors.
 
 - Anchored: the paper's controller runs unchanged (BS1's forces, BS2's exploration), except
   that BS2 may start only with at least ``anchor_redundancy`` anchors (two buy a spare path
@@ -31,7 +33,7 @@ Reads: ``Observation.rssi`` (smoothed by :mod:`agent.neighbours`, raw for the ma
 ``Observation.odometry``, its own robot id. Parameters: ``anchor_floor_dbm`` (the floor: the
 receiver's sensitivity) or else ``anchor_link_m`` (the floor as a free-space-equivalent
 distance), ``anchor_margin_sigmas``, ``anchor_margin_min_db``, ``anchor_hysteresis_db``,
-``anchor_redundancy``, ``anchor_release_s``.
+``anchor_redundancy``, ``anchor_release_s``, ``anchor_reception_window_ticks``.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from enum import Enum
 from agent.behaviours import Neighbour, Vector
 from agent.behaviours.homing import Trail
 from agent.link_margin import LinkMargins
+from agent.reception import Reception
 from common.radio import NominalRadio
 from common.scenario import ControllerConfig
 
@@ -72,6 +75,7 @@ class Anchoring:
         self._hysteresis = config.anchor_hysteresis_db
         self._redundancy = config.anchor_redundancy
         self.margins = LinkMargins(config)
+        self.reception = Reception(config, self.floor_dbm)
         self.trail = Trail(cut_loops=True)
         self.trail.clear()
         self.anchors: tuple[int, ...] = ()
@@ -89,9 +93,11 @@ class Anchoring:
         if not self.enabled:
             return False
         self.trail.move(*odometry)
-        self.margins.hear(rssi if rssi is not None else smoothed, smoothed)
-        k = self.robot_id
-        self._lower = {n: s for n, s in smoothed.items() if n < k}
+        raw = rssi if rssi is not None else smoothed
+        self.margins.hear(raw, smoothed)
+        self.reception.hear(raw)
+        k, level = self.robot_id, self.reception.level
+        self._lower = {n: level(n, s) for n, s in smoothed.items() if n < k}
         floor, margin = self.floor_dbm, self.margins.margin
         self.anchors = tuple(sorted(n for n, s in self._lower.items() if s >= floor + margin(n)))
         if self.homing is not None:

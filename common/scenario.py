@@ -284,6 +284,13 @@ class ControllerConfig(_Frozen):
     anchor_redundancy: int = Field(
         1, ge=1, le=10, description="anchored: lower-id anchors needed before BS2 may start"
     )
+    anchor_reception_window_ticks: int = Field(
+        25,
+        ge=1,
+        le=10_000,
+        description="anchored: ticks over which a link's share of ticks heard is averaged "
+        "(agent/reception.py: a link heard seldom is weak whatever its RSSI)",
+    )
 
     @model_validator(mode="after")
     def _thresholds_ordered(self) -> ControllerConfig:

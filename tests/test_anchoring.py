@@ -16,6 +16,7 @@ from agent.behaviours import Neighbour
 from agent.controller import Controller
 from agent.link_margin import MIN_READINGS, LinkMargins
 from agent.motion import to_velocity
+from agent.reception import Reception
 from common.messages import Observation
 from common.radio import NominalRadio
 from common.scenario import ControllerConfig
@@ -25,6 +26,7 @@ CFG = ControllerConfig(exploration="anchored", anchor_margin_sigmas=1.5, anchor_
 RADIO = NominalRadio(p0_dbm=CFG.p0_dbm)
 FLOOR = RADIO.threshold(CFG.anchor_link_m)
 STILL = (0.0, 0.0, 0.0)
+HEARD = 60  # ticks of steady reception before a new neighbour counts (agent/reception.py)
 
 
 def feed(a: Anchoring, heard: dict[int, float], ticks: int = 1, in_bs2: bool = False) -> bool:
@@ -71,16 +73,17 @@ def test_only_lower_ids_anchor() -> None:
     feed(a, {6: strong, 9: strong})  # higher ids only: a lower-id robot never waits for them
     assert a.anchors == () and a.homing is Retreat.LOST
     a = Anchoring(CFG, robot_id=5)
-    feed(a, {4: strong, 6: strong})
+    feed(a, {4: strong, 6: strong}, ticks=HEARD)
     assert a.anchors == (4,) and a.homing is None
     a = Anchoring(CFG, robot_id=1)
-    feed(a, {0: strong, 2: strong, 3: strong})  # the base is robot 1's only possible anchor
+    feed(a, {0: strong, 2: strong, 3: strong}, ticks=HEARD)  # the base: robot 1's only anchor
     assert a.anchors == (0,)
 
 
 def test_weak_lower_link_starts_a_retreat_that_ends_above_the_hysteresis() -> None:
     a = Anchoring(CFG, robot_id=3)
     margin = LinkMargins(CFG).margin(1)  # the prior's margin, before any reading
+    a.reception.share[1] = 1.0  # heard on every tick so far: the RSSI alone decides here
     feed(a, {1: FLOOR + margin + 0.1}, ticks=3)
     assert a.homing is None and a.may_explore()
     assert feed(a, {1: FLOOR + margin - 0.1}, in_bs2=True)  # BS2 is ended at once
@@ -94,7 +97,7 @@ def test_weak_lower_link_starts_a_retreat_that_ends_above_the_hysteresis() -> No
 def test_a_vanished_anchor_is_replaced_by_another_lower_id() -> None:
     a = Anchoring(CFG, robot_id=7)
     strong = FLOOR + 12.0
-    feed(a, {2: strong, 4: strong}, ticks=3)
+    feed(a, {2: strong, 4: strong}, ticks=HEARD)
     assert a.anchors == (2, 4)
     feed(a, {4: strong})  # robot 2 died: it is no longer in the smoothed map
     assert a.anchors == (4,) and a.homing is None
@@ -106,9 +109,9 @@ def test_redundancy_keeps_bs2_for_robots_with_a_spare_path() -> None:
     cfg = CFG.model_copy(update={"anchor_redundancy": 2})
     a = Anchoring(cfg, robot_id=6)
     strong = FLOOR + 12.0
-    feed(a, {3: strong, 9: strong}, ticks=3)
+    feed(a, {3: strong, 9: strong}, ticks=HEARD)
     assert a.homing is None and not a.may_explore()  # anchored, but one path only
-    feed(a, {3: strong, 5: strong})
+    feed(a, {3: strong, 5: strong}, ticks=HEARD)
     assert a.may_explore()
 
 
@@ -209,3 +212,59 @@ def test_release_is_anchored_only_and_zero_releases_everyone_at_once() -> None:
     assert _first_move_tick(4, CFG.model_copy(update={"anchor_release_s": 0.0})) == 0
     paper = ControllerConfig(exploration="paper", anchor_release_s=10.0)
     assert _first_move_tick(4, paper) == 0
+
+
+# ------------------------------------------------------------------ censored readings
+
+
+def _censored_link(a: Anchoring, mean: float, ticks: int, seed: int = 4) -> tuple[int, float]:
+    """Feed readings of a link (true mean ``mean``, 2 dB per reading) as a receiver delivers them:
+    only those at or above the floor (the sensitivity), the neighbour forgotten after 3 quiet
+    ticks and restarted from its next reading, as agent/neighbours.py does. Returns the ticks
+    on which the robot counted the link as an anchor, and the highest smoothed RSSI it held."""
+    rng = np.random.default_rng(seed)
+    smoothed: float | None = None
+    quiet, anchored, top = 0, 0, -math.inf
+    for _ in range(ticks):
+        reading = mean + float(rng.normal(0.0, 2.0))
+        raw = {1: reading} if reading >= FLOOR else {}
+        if raw:
+            alpha = CFG.rssi_smoothing
+            smoothed = reading if smoothed is None else (1 - alpha) * smoothed + alpha * reading
+            quiet = 0
+        else:
+            quiet += 1
+            if quiet > CFG.neighbour_timeout_ticks:
+                smoothed = None
+        heard = {1: smoothed} if smoothed is not None else {}
+        a.observe(STILL, heard, in_bs2=False, rssi=raw)
+        anchored += a.anchors == (1,)
+        top = max(top, smoothed if smoothed is not None else -math.inf)
+    return anchored, top
+
+
+def test_a_link_below_sensitivity_never_anchors_though_its_rssi_says_it_might() -> None:
+    a = Anchoring(CFG, robot_id=2)
+    anchored, top = _censored_link(a, mean=FLOOR - 3.0, ticks=3000)
+    assert top > FLOOR + a.margins.margin(1) + CFG.anchor_hysteresis_db  # the RSSI alone lies
+    assert anchored == 0
+    assert a.reception.share.get(1, 0.0) < 0.2  # heard on about 7 % of ticks
+
+
+def test_a_link_well_above_sensitivity_anchors_within_a_few_seconds() -> None:
+    a = Anchoring(CFG, robot_id=2)
+    anchored, _ = _censored_link(a, mean=FLOOR + 6.0, ticks=300)
+    assert anchored >= 300 - 40  # 20 ticks (4 s) of steady reception, then always
+
+
+def test_reception_share_measures_the_link_behind_the_censoring() -> None:
+    """The share heard estimates Phi((mu - s) / sigma), so the level estimates mu."""
+    rng = np.random.default_rng(9)
+    rec = Reception(CFG, FLOOR)
+    levels = []
+    for tick in range(6000):
+        reading = FLOOR - 1.0 + float(rng.normal(0.0, CFG.rssi_sigma_db))
+        rec.hear([1] if reading >= FLOOR else [])
+        if tick > 200 and 1 in rec.share:
+            levels.append(rec.level(1, smoothed=FLOOR + 5.0))  # the RSSI says far above
+    assert np.median(levels) == pytest.approx(FLOOR - 1.0, abs=0.5)
