@@ -17,7 +17,8 @@ few standard errors of that estimate is what keeps a link it judges alive actual
 margin of raw sigmas (this module's first version) was 3 dB on the kind channel, above S_a,
 so an anchored robot could never stretch a link to the length the paper's thresholds ask
 for. Readings below sensitivity never arrive, which biases the smoothed value upwards near the
-floor; ``anchor_margin_min_db`` bounds the margin from below for that.
+floor: :mod:`agent.reception` caps the level by how often the link is heard for that, and
+``anchor_margin_min_db`` bounds the margin from below.
 
 Reads: ``Observation.rssi`` (raw readings by neighbour id). Parameters: ``anchor_margin_sigmas``,
 ``anchor_margin_min_db``, ``rssi_sigma_db``, ``rssi_smoothing``.
