@@ -39,6 +39,7 @@ class Transport(StrEnum):
 
 MaxTimeOpt = option("max_time")
 RadioOpt = option("radio")
+PfKernelOpt = option("pf_kernel")
 RunIdOpt = Annotated[str | None, typer.Option("--run-id", help="the <run> part of every key")]
 ListenOpt = Annotated[
     list[str] | None,
@@ -752,8 +753,12 @@ def _experiment_command(suite: str, default_runs: int) -> None:
             ),
         ] = False,
         radio: RadioOpt = None,
+        pf_kernel: PfKernelOpt = None,
     ) -> None:
-        _run_suite(suite, runs, jobs, transport, max_time, out, tuple(only or ()), resume, radio)
+        kernel = None if pf_kernel is None else pf_kernel.value
+        _run_suite(
+            suite, runs, jobs, transport, max_time, out, tuple(only or ()), resume, radio, kernel
+        )
 
     command.__doc__ = SUITE_HELP[suite]
     experiment_app.command(suite)(command)
@@ -769,12 +774,15 @@ def _run_suite(
     only: tuple[str, ...],
     resume: bool,
     radio: str | None,
+    pf_kernel: str | None = None,
 ) -> None:
     """`relayswarm experiment SUITE`: check, run with a progress line per run, print the table."""
-    from relayswarm.experiment import SUITES, run_experiment, select
+    from relayswarm.experiment import SUITES, run_experiment, select, with_overrides
 
+    extra = {} if pf_kernel is None else {"controller.pf_kernel": pf_kernel}
+    suite_conditions = with_overrides(SUITES[suite], extra)
     try:
-        conditions = select(SUITES[suite], only)
+        conditions = select(suite_conditions, only)
         if radio is not None:
             from common.scenario import radio_preset
 
@@ -800,7 +808,7 @@ def _run_suite(
                 conditions,
                 progress=tick,
                 resume=resume,
-                tabulate=SUITES[suite],
+                tabulate=suite_conditions,
                 radio=radio,
             )
         except BaseException:

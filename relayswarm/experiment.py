@@ -27,7 +27,7 @@ import math
 import re
 import subprocess
 import sys
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -282,6 +282,16 @@ def select(conditions: Iterable[Condition], only: Iterable[str] = ()) -> tuple[C
             + ", ".join(repr(c.name) for c in conds)
         )
     return picked
+
+
+def with_overrides(
+    conditions: Iterable[Condition], extra: Mapping[str, Any]
+) -> tuple[Condition, ...]:
+    """Every condition with ``extra`` scenario keys set too (`experiment --pf-kernel numba`).
+
+    They enter each run's key, so --resume never mixes runs made with and without them.
+    """
+    return tuple(dataclasses.replace(c, overrides={**c.overrides, **extra}) for c in conditions)
 
 
 def scenario_ref(name: str) -> str:

@@ -30,6 +30,7 @@ Bearing = _choices("Bearing", "pf", "oracle")
 Mode = _choices("Mode", "lockstep", "realtime")
 ClosestRule = _choices("ClosestRule", "closest-then-filter", "filter-then-closest")
 Exploration = _choices("Exploration", "paper", "tether", "anchored")
+PfKernel = _choices("PfKernel", "numpy", "numba")
 
 
 SCENARIOS_HELP = "open, office, corridor, twocorridor, lshape, or a scenario .toml file"
@@ -77,6 +78,12 @@ class RunOptions:
         None, "reading of 'the c closest neighbours that comply'", sets="controller.closest_rule"
     )
     exploration: Exploration | None = opt(None, EXPLORATION_HELP, sets="controller.exploration")
+    pf_kernel: PfKernel | None = opt(
+        None,
+        "the particle filter's arithmetic: numpy (the reference) or numba (compiled, about "
+        "2.5x faster, other rounding; pip install '.[numba]')",
+        sets="controller.pf_kernel",
+    )
     fail: tuple[str, ...] = opt((), "K@T: SIGKILL robot K's process at sim time T")
     radio: str | None = opt(None, RADIO_HELP)
     base: str | None = opt(None, "a map_server map's ground station X,Y (metres)")

@@ -219,3 +219,34 @@ def test_connectivity_suite_generated_floor_and_central_failure(tmp_path: Path) 
     assert (out / "connected_over_time.png").read_bytes().startswith(PNG)
     names = [c.name for c in SUITES["connectivity"]]
     assert {"office paper kind", "office tether kind", "office anchored kind"} <= set(names)
+
+
+def test_pf_kernel_reaches_every_run_of_a_suite() -> None:
+    """`experiment --pf-kernel numba`: each run's options carry it, and its --resume key."""
+    from relayswarm.experiment import run_options, with_overrides
+
+    cond = next(c for c in SUITES["paper"] if c.name == "office BS2 pf")
+    (fast,) = with_overrides([cond], {"controller.pf_kernel": "numba"})
+    opts, rest = run_options(fast, 1, None)
+    assert opts.pf_kernel == "numba" and rest == {}
+    assert opts.as_args()[opts.as_args().index("--pf-kernel") + 1] == "numba"
+    assert _run_key(fast, None) != _run_key(cond, None)
+    assert run_options(cond, 1, None)[0].pf_kernel is None
+
+
+@pytest.mark.e2e
+def test_pf_kernel_runs_are_not_reused_for_the_reference_kernel(tmp_path: Path) -> None:
+    out = tmp_path / "k"
+    base = ("experiment", "paper", "--runs", "1", "--max-time", "2", "--jobs", "1")
+    base += ("--out", str(out), "--only", "office BS2 pf")
+    r = relayswarm(*base, "--pf-kernel", "numba", timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    key = json.loads((out / "runs" / "office_BS2_pf" / "s1" / "condition.json").read_text())
+    assert key["overrides"]["controller.pf_kernel"] == "numba"
+    r = relayswarm(*base, "--resume", timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "reused" not in r.stderr  # a numba run is no numpy run
+    key = json.loads((out / "runs" / "office_BS2_pf" / "s1" / "condition.json").read_text())
+    assert "controller.pf_kernel" not in key["overrides"]
+    r = relayswarm("experiment", "paper", "--pf-kernel", "fortran", timeout=60)
+    assert r.returncode == 2 and "fortran" in r.stderr

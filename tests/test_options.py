@@ -23,6 +23,7 @@ EVERY = RunOptions(
     mode="realtime",
     closest_rule="filter-then-closest",
     exploration="tether",
+    pf_kernel="numba",
     fail=("1@3", "2@4"),
     radio="measured-office",
     base="1,2",
