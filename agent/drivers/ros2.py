@@ -383,25 +383,24 @@ class Ros2Driver:
                         lambda sample, slot=slot: slot.put(sample.payload.to_bytes()),
                     )
                 )
-            self._cmd_pub = s.declare_publisher(
-                self.keys["cmd_vel"],
-                congestion_control=zenoh.CongestionControl.DROP,
-                reliability=zenoh.Reliability.RELIABLE,
-                express=True,
-            )
-            self._entities.append(self._cmd_pub)
+
+            def cmd_vel_publisher(congestion: Any) -> Any:
+                pub = s.declare_publisher(
+                    self.keys["cmd_vel"],
+                    congestion_control=congestion,
+                    reliability=zenoh.Reliability.RELIABLE,
+                    express=True,
+                )
+                self._entities.append(pub)
+                return pub
+
+            self._cmd_pub = cmd_vel_publisher(zenoh.CongestionControl.DROP)
             # A stop must not be dropped: with DROP, zenoh gives a put 1 ms to find room in the
             # link's queue (two batches; express puts take one each), so a stop right after a
             # move or two (deactivate, a stale sensor) was lost whenever the tx thread was not
             # scheduled within 1 ms on a loaded machine, and nothing repeats a stop once
             # inactive: the base kept the last move. Same key and queue, so order is kept.
-            self._stop_pub = s.declare_publisher(
-                self.keys["cmd_vel"],
-                congestion_control=zenoh.CongestionControl.BLOCK,
-                reliability=zenoh.Reliability.RELIABLE,
-                express=True,
-            )
-            self._entities.append(self._stop_pub)
+            self._stop_pub = cmd_vel_publisher(zenoh.CongestionControl.BLOCK)
             if cfg.telemetry_key is not None:
                 self._tel_pub = s.declare_publisher(cfg.telemetry_key)
                 self._entities.append(self._tel_pub)
