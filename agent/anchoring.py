@@ -11,7 +11,9 @@ sensitivity never arrive, so the RSSI alone reads too high). Those neighbours ar
   before a robot stretches away).
 - Not anchored: the robot *retreats*: it ends any BS2 episode and walks its own trail back
   (:class:`agent.behaviours.homing.Trail`, kept for the whole run with loops cut, so it leads
-  back towards where the robot came from and, in the end, to the spawn beside the base) until
+  back towards where the robot came from and, in the end, to the spawn beside the base; dead
+  reckoning drifts metres over a run, yet every variant that left the trail sooner for the
+  radio bearing lost connectivity: docs/results.md, session 7) until
   some lower-id neighbour is again at or above floor + margin + ``anchor_hysteresis_db``. If
   the trail is walked back and a lower-id neighbour is heard at all, it steers at the strongest
   one's estimated bearing.

@@ -8,6 +8,11 @@ homing, it steers at the newest breadcrumb and pops it once within :data:`REACHE
 it has just driven is one it can drive again (no map needed, no wall crossed), and over the
 tens of metres of one exploration episode the odometry drift is a few per cent, far less than a
 radio link's length. :mod:`agent.tether` decides when to home.
+
+Not so over a whole run, which is how the ``anchored`` mode keeps its trail: in the office
+(6,000 s, the simulator's 2 % odometry noise) the dead-reckoned pose was off by a median 8.6 m
+at the end, up to 30 m, headings by up to 80 degrees, so old breadcrumbs can lie behind walls
+(docs/results.md, session 7).
 """
 
 from __future__ import annotations
