@@ -658,6 +658,33 @@ def test_deaths_record_the_last_answer_and_only_crashed_robots_rejoin() -> None:
     assert len(ep.died) == 3 and not ep.can_rejoin(2)
 
 
+def test_reconnection_is_timed_from_after_the_death() -> None:
+    """Router 1 is the only link of router 2: killed at 10 s, router 2 is cut off for good.
+
+    The sample of second 10 was taken before the kill (fully connected); it must not count.
+    """
+    sc = scen.load("open").with_overrides(robots=3, seed=1, max_time_s=30.0)
+    ep = build_episode(sc, load_map(sc.map), [FailSpec(1, 10.0)])
+    base = ep.world.positions[0]
+    for k, dx in ((1, 70.0), (2, 140.0), (3, 10.0)):  # the open scenario's range: 100 m
+        ep.world.place(k, (float(base[0]) + dx, float(base[1])))
+
+    def failures_due() -> None:
+        for f in ep.due_failures():
+            ep.robot_died(f.robot_id, f.t)
+
+    run_ticks(ep, lambda observations: {}, failures_due)  # nobody moves
+    (death,) = ep.result()["failures"]
+    assert death["robot_id"] == 1 and death["t"] == 10.0
+    assert death["reconnected_after_s"] is None  # router 2 never is again
+    # and a death that cuts nobody off is repaired at once
+    ep = build_episode(sc, load_map(sc.map), [FailSpec(3, 10.0)])
+    for k, dx in ((1, 70.0), (2, 140.0), (3, 10.0)):
+        ep.world.place(k, (float(base[0]) + dx, float(base[1])))
+    run_ticks(ep, lambda observations: {}, failures_due)
+    assert ep.result()["failures"][0]["reconnected_after_s"] == 0.0
+
+
 def _step_inproc(ep: Episode, controllers: dict[int, Controller], t_end: float) -> None:
     """The product's tick loop as run_inproc drives it, with the controllers kept outside
     (they survive a checkpoint), until t_end."""

@@ -81,6 +81,9 @@ class Episode:
         self._next_sample_t = 0.0
         self._initial: Sample | None = None
         self._stays_dead: set[int] = set()  # crashed, then their --fail came: no rejoin
+        # per entry of `died`: the connected share right after that death (the sample of that
+        # second was taken before it, so it cannot tell)
+        self._connected_after_death: list[float] = []
         self.sample()
 
     # ------------------------------------------------------------ schedule
@@ -132,6 +135,8 @@ class Episode:
                 "rejoined_at_s": None,
             }
         )
+        w = self.world
+        self._connected_after_death.append(metrics.connected_fraction(w.link_matrix(), w.alive))
 
     def _last_death(self, robot_id: int) -> dict[str, Any] | None:
         return next((d for d in reversed(self.died) if d["robot_id"] == robot_id), None)
@@ -205,6 +210,7 @@ class Episode:
             "settled": self.settled,
             "resumed": self.resumed,
             "stays_dead": sorted(self._stays_dead),
+            "connected_after_death": self._connected_after_death,
         }
 
     def restore(self, state: dict[str, Any]) -> None:
@@ -224,6 +230,7 @@ class Episode:
         self.rejected_messages = int(state["rejected_messages"])
         self.settled = bool(state["settled"])
         self._stays_dead = {int(k) for k in state["stays_dead"]}
+        self._connected_after_death = [float(x) for x in state.get("connected_after_death", [])]
         self.resumed = [*state["resumed"], {"tick": self.world.tick, "t": round(self.world.t, 6)}]
 
     @property
@@ -235,6 +242,17 @@ class Episode:
 
     # ------------------------------------------------------------ result
 
+    def _reconnected_after(self, k: int, death: dict[str, Any]) -> float | None:
+        """Seconds from death k until every live router is connected again (0: nobody was cut
+        off; None: not before the end). Only samples taken after the death count: the one of
+        the second it died in was taken while it was still alive."""
+        shares = self._connected_after_death
+        if k < len(shares) and shares[k] >= 1.0 - 1e-9:
+            return 0.0
+        after = (s for s in self.samples if s.t > death["detected_at_s"] + 1e-9)
+        back = next((s.t for s in after if s.connected_fraction >= 1.0 - 1e-9), None)
+        return None if back is None else round(back - death["t"], 3)
+
     def result(self) -> dict[str, Any]:
         w = self.world
         sc = self.scenario
@@ -243,10 +261,8 @@ class Episode:
         self.signal = metrics.signal_map(w, self.map.boundary)  # kept for final.png
         times = np.array([s.t for s in self.samples])
         cover = np.array([s.coverage_m2 for s in self.samples])
-        for d in self.died:
-            after = [s for s in self.samples if s.t >= d["t"] - 1e-9]
-            back = next((s.t for s in after if s.connected_fraction >= 1.0 - 1e-9), None)
-            d["reconnected_after_s"] = None if back is None else round(back - d["t"], 3)
+        for k, d in enumerate(self.died):
+            d["reconnected_after_s"] = self._reconnected_after(k, d)
         connected_share, cut_seconds = metrics.connected_time(
             times,
             [s.connected_fraction for s in self.samples],
