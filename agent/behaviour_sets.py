@@ -75,6 +75,8 @@ class Inputs(NamedTuple):
     bumper: bool
     neighbours: Sequence[Neighbour]
     home: Vector | None = None  # the tether's way back (agent/tether.py), when homing
+    # the neighbours dispersion pushes away from (None: all; anchor_disperse_from_lower)
+    disperse_from: Sequence[Neighbour] | None = None
 
 
 class Decision(NamedTuple):
@@ -162,7 +164,8 @@ class BehaviourSets:
             c, rule, sat = cfg.c, cfg.closest_rule, cfg.force_saturation_db
             name, force = AGGREGATION, aggregation(neighbours, self.s_a, cfg.m_a, c, rule, sat)
             if force is None:
-                name, force = DISPERSION, dispersion(neighbours, self.s_d, cfg.m_d, c, rule, sat)
+                away = neighbours if inputs.disperse_from is None else inputs.disperse_from
+                name, force = DISPERSION, dispersion(away, self.s_d, cfg.m_d, c, rule, sat)
             if ca is not None:
                 return Decision(COLLISION_AVOIDANCE, ca, interrupted=force is not None)
             if force is not None:  # Decision(name, force, positioning=True), built in C

@@ -284,6 +284,11 @@ class ControllerConfig(_Frozen):
     anchor_redundancy: int = Field(
         1, ge=1, le=10, description="anchored: lower-id anchors needed before BS2 may start"
     )
+    anchor_disperse_from_lower: bool = Field(
+        False,
+        description="anchored: dispersion (eq. 1) pushes a robot away from lower ids only, so a "
+        "deeper robot never pushes its anchor back towards the base (agent/controller.py)",
+    )
     anchor_reception_window_ticks: int = Field(
         25,
         ge=1,

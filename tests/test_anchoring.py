@@ -268,3 +268,29 @@ def test_reception_share_measures_the_link_behind_the_censoring() -> None:
         if tick > 200 and 1 in rec.share:
             levels.append(rec.level(1, smoothed=FLOOR + 5.0))  # the RSSI says far above
     assert np.median(levels) == pytest.approx(FLOOR - 1.0, abs=0.5)
+
+
+# ------------------------------------------------------------------ dispersion from lower ids
+
+
+def test_dispersion_from_lower_ids_only_ignores_a_close_follower() -> None:
+    cfg = CFG.model_copy(update={"anchor_disperse_from_lower": True, "anchor_release_s": 0.0})
+    s_a, s_d, _ = cfg.thresholds_dbm()
+    rays = (2.0,) * 16
+
+    def behaviour(robot_id: int, heard: dict[int, float]) -> str:
+        ctl = Controller(cfg, robot_id=robot_id, seed=1, dt=DT)
+        for tick in range(HEARD):
+            ctl.step(Observation(tick, tick * DT, STILL, rays, 2.0, False, heard))
+        return ctl.behaviour
+
+    close = s_d + 6.0  # well inside S_d, not too close for random-walk
+    anchor = s_a + 0.2  # between S_a and S_d: neither force acts on it
+    assert behaviour(5, {2: anchor, 9: close}) == "stop"  # 9 follows 5: 5 stays
+    assert behaviour(9, {2: anchor, 5: close}) == "dispersion"  # 5 came before 9: 9 moves off
+    paper_rule = Controller(CFG.model_copy(update={"anchor_release_s": 0.0}), 5, seed=1, dt=DT)
+    for tick in range(HEARD):
+        paper_rule.step(
+            Observation(tick, tick * DT, STILL, rays, 2.0, False, {2: anchor, 9: close})
+        )
+    assert paper_rule.behaviour == "dispersion"  # without the option, eq. 1 over everyone
