@@ -31,11 +31,20 @@ Where the lower ids are: robots leave the spawn one at a time in id order
 placed between a robot and the base, and id order becomes depth order. Without that, ids end up
 in random order over the floor and the swarm stays a dense mesh near the base.
 
+Dispersion from those who came before (``anchor_disperse_from_lower``): eq. 1 sums over the
+lower-id neighbours only, so a deeper robot never pushes its anchor back towards the base. With
+the paper's eq. 1 over everyone, the robots a router anchors push it back, the anchor rule
+makes them follow, and the chain contracts: in the office (seed 2) retreats took the robots
+476 m net towards the base, 56 % of the 848 m BS1 gained outwards, and robots that had been
+30-40 m out ended 11-18 m from the base (docs/results.md, session 8). Collision-avoidance and
+random-walk still react to every neighbour.
+
 Reads: ``Observation.rssi`` (smoothed by :mod:`agent.neighbours`, raw for the margins),
 ``Observation.odometry``, its own robot id. Parameters: ``anchor_floor_dbm`` (the floor: the
 receiver's sensitivity) or else ``anchor_link_m`` (the floor as a free-space-equivalent
 distance), ``anchor_margin_sigmas``, ``anchor_margin_min_db``, ``anchor_hysteresis_db``,
-``anchor_redundancy``, ``anchor_release_s``, ``anchor_reception_window_ticks``.
+``anchor_redundancy``, ``anchor_release_s``, ``anchor_reception_window_ticks``,
+``anchor_disperse_from_lower`` (applied in :mod:`agent.controller`).
 """
 
 from __future__ import annotations

@@ -16,6 +16,8 @@ dispersion (eq. 1) > stop (the robot rests by choice);
 with ``exploration = "tether"`` (beyond the paper, :mod:`agent.tether`), homing ranks right
 after collision-avoidance in BS0 and BS1 while the tether says so;
 BS2: collision-avoidance > wall-following.
+With ``anchor_disperse_from_lower`` (anchored mode), dispersion's eq. 1 sums over
+``Inputs.disperse_from`` (the lower ids) instead of every neighbour (:mod:`agent.anchoring`).
 
 Each decision also tells acquiescence whether BS1 was positioning the robot (aggregation or
 dispersion won) or was trying to and got overruled by collision-avoidance. Entering BS2
