@@ -16,8 +16,8 @@ dispersion (eq. 1) > stop (the robot rests by choice);
 with ``exploration = "tether"`` (beyond the paper, :mod:`agent.tether`), homing ranks right
 after collision-avoidance in BS0 and BS1 while the tether says so;
 BS2: collision-avoidance > wall-following.
-With ``anchor_disperse_from_lower`` (anchored mode), dispersion's eq. 1 sums over
-``Inputs.disperse_from`` (the lower ids) instead of every neighbour (:mod:`agent.anchoring`).
+With ``anchor_disperse_from_lower`` (anchored mode), dispersion's eq. 1 sums over the lower ids
+only instead of every neighbour (:mod:`agent.anchoring`).
 
 Each decision also tells acquiescence whether BS1 was positioning the robot (aggregation or
 dispersion won) or was trying to and got overruled by collision-avoidance. Entering BS2
@@ -77,8 +77,6 @@ class Inputs(NamedTuple):
     bumper: bool
     neighbours: Sequence[Neighbour]
     home: Vector | None = None  # the tether's way back (agent/tether.py), when homing
-    # the neighbours dispersion pushes away from (None: all; anchor_disperse_from_lower)
-    disperse_from: Sequence[Neighbour] | None = None
 
 
 class Decision(NamedTuple):
@@ -106,8 +104,17 @@ def choose_set(
 class BehaviourSets:
     """The behaviours that keep state (random-walk, wall-following) and the per-set priorities."""
 
-    def __init__(self, config: ControllerConfig, rng: np.random.Generator, dt: float) -> None:
+    def __init__(
+        self,
+        config: ControllerConfig,
+        rng: np.random.Generator,
+        dt: float,
+        robot_id: int | None = None,
+    ) -> None:
         self._cfg = config
+        lower_only = config.exploration == "anchored" and config.anchor_disperse_from_lower
+        # eq. 1 over the ids below this one only (anchor_disperse_from_lower); None: everyone
+        self._disperse_below = robot_id if lower_only else None
         self.s_a, self.s_d, self.s_rw = config.thresholds_dbm()
         self.random_walk = RandomWalk(config.random_walk_duration_s, rng)
         self.wall_follower = WallFollower(config, rng, dt)
@@ -166,7 +173,10 @@ class BehaviourSets:
             c, rule, sat = cfg.c, cfg.closest_rule, cfg.force_saturation_db
             name, force = AGGREGATION, aggregation(neighbours, self.s_a, cfg.m_a, c, rule, sat)
             if force is None:
-                away = neighbours if inputs.disperse_from is None else inputs.disperse_from
+                away, below = neighbours, self._disperse_below
+                if below is not None:
+                    keep = Ranked if isinstance(neighbours, Ranked) else list  # order kept
+                    away = keep(n for n in neighbours if n.id < below)
                 name, force = DISPERSION, dispersion(away, self.s_d, cfg.m_d, c, rule, sat)
             if ca is not None:
                 return Decision(COLLISION_AVOIDANCE, ca, interrupted=force is not None)

@@ -27,7 +27,7 @@ from agent.behaviour_sets import BS1, BS2, BehaviourSets, Inputs, choose_set
 from agent.behaviours import STOP
 from agent.behaviours.random_walk import wrap
 from agent.motion import to_velocity
-from agent.neighbours import NeighbourTable, Ranked, attended, ranked
+from agent.neighbours import NeighbourTable, attended, ranked
 from agent.release import release_time
 from agent.tether import Tether
 from common.messages import Command, Observation, Telemetry
@@ -51,14 +51,13 @@ class Controller:
         self._neighbours = NeighbourTable(config.rssi_smoothing, config.neighbour_timeout_ticks)
         self._bearings = make_estimator(config, np.random.default_rng(bearing_seq), dt)
         self._acquiescence = Acquiescence(config, dt)
-        self._sets = BehaviourSets(config, np.random.default_rng(behaviour_seq), dt)
+        self._sets = BehaviourSets(config, np.random.default_rng(behaviour_seq), dt, robot_id)
         self._tether: Tether | Anchoring = (
             Anchoring(config, robot_id) if config.exploration == "anchored" else Tether(config)
         )
         self._s_a = config.thresholds_dbm()[0]
         anchored = config.exploration == "anchored"
         self._release_at = release_time(robot_id, config.anchor_release_s) if anchored else 0.0
-        self._disperse_from_lower = anchored and config.anchor_disperse_from_lower
         self._heading = 0.0
         self._set = BS1
         self._behaviour = STOP
@@ -117,9 +116,6 @@ class Controller:
                 obs.bumper,
                 neighbours,
                 tether.direction(neighbours),
-                Ranked(n for n in neighbours if n.id < self.robot_id)
-                if self._disperse_from_lower
-                else None,
             ),
         )
         if chosen != self._set:
