@@ -44,7 +44,8 @@ Reads: ``Observation.rssi`` (smoothed by :mod:`agent.neighbours`, raw for the ma
 receiver's sensitivity) or else ``anchor_link_m`` (the floor as a free-space-equivalent
 distance), ``anchor_margin_sigmas``, ``anchor_margin_min_db``, ``anchor_hysteresis_db``,
 ``anchor_redundancy``, ``anchor_release_s``, ``anchor_reception_window_ticks``,
-``anchor_disperse_from_lower`` (applied in :mod:`agent.controller`).
+``anchor_disperse_from_lower`` (applied in :mod:`agent.behaviour_sets`), ``anchor_detour_s``
+(:mod:`agent.detour`).
 """
 
 from __future__ import annotations
@@ -55,6 +56,7 @@ from enum import Enum
 
 from agent.behaviours import Neighbour, Vector
 from agent.behaviours.homing import Trail
+from agent.detour import Detour
 from agent.link_margin import LinkMargins
 from agent.reception import Reception
 from common.radio import NominalRadio
@@ -75,7 +77,7 @@ class Anchoring:
     ``start_episode``, ``direction``, ``homing``, ``may_explore``).
     """
 
-    def __init__(self, config: ControllerConfig, robot_id: int) -> None:
+    def __init__(self, config: ControllerConfig, robot_id: int, dt: float = 0.2) -> None:
         self.enabled = config.exploration == "anchored"
         self.robot_id = robot_id
         self.floor_dbm = (
@@ -91,6 +93,8 @@ class Anchoring:
         self.trail.clear()
         self.anchors: tuple[int, ...] = ()
         self.homing: Retreat | None = None
+        self.detour = Detour(config.anchor_detour_s, dt)
+        self.detouring = False  # the retreat follows a wall this tick (agent/detour.py)
         self._lower: dict[int, float] = {}
 
     def observe(
@@ -127,12 +131,18 @@ class Anchoring:
         return not self.enabled or (self.homing is None and len(self.anchors) >= self._redundancy)
 
     def direction(self, neighbours: Sequence[Neighbour] = ()) -> Vector | None:
-        """Where retreating steers this tick (robot frame), or None when not retreating."""
+        """Where retreating steers this tick (robot frame), or None when not retreating.
+
+        None also while :attr:`detouring`: the robot follows a wall round what blocks its way.
+        """
+        self.detouring = False
         if self.homing is None:
+            self.detour.reset()
             return None
         vector = self.trail.home()
         if vector is not None:
-            return vector
+            self.detouring = self.detour.update(self.trail)
+            return None if self.detouring else vector
         self.trail.clear()  # walked all the way back: the trail starts again here
         lower = [n for n in neighbours if n.id < self.robot_id]
         if not lower:

@@ -14,7 +14,8 @@ BS0: collision-avoidance > random-walk (always triggered: the robot wanders);
 BS1: collision-avoidance > random-walk (a neighbour above S_rw) > aggregation (eq. 2) >
 dispersion (eq. 1) > stop (the robot rests by choice);
 with ``exploration = "tether"`` (beyond the paper, :mod:`agent.tether`), homing ranks right
-after collision-avoidance in BS0 and BS1 while the tether says so;
+after collision-avoidance in BS0 and BS1 while the tether says so (in the anchored mode, with
+``anchor_detour_s``, a blocked retreat's detour, wall-following, takes homing's place);
 BS2: collision-avoidance > wall-following.
 With ``anchor_disperse_from_lower`` (anchored mode), dispersion's eq. 1 sums over the lower ids
 only instead of every neighbour (:mod:`agent.anchoring`).
@@ -41,6 +42,7 @@ import numpy as np
 from agent.behaviours import (
     AGGREGATION,
     COLLISION_AVOIDANCE,
+    DETOUR,
     DISPERSION,
     HOMING,
     RANDOM_WALK,
@@ -77,6 +79,7 @@ class Inputs(NamedTuple):
     bumper: bool
     neighbours: Sequence[Neighbour]
     home: Vector | None = None  # the tether's way back (agent/tether.py), when homing
+    detour: bool = False  # a blocked retreat follows the wall instead (agent/detour.py)
 
 
 class Decision(NamedTuple):
@@ -119,6 +122,7 @@ class BehaviourSets:
         self.random_walk = RandomWalk(config.random_walk_duration_s, rng)
         self.wall_follower = WallFollower(config, rng, dt)
         self._avoiding = False
+        self._detouring = False
 
     def enter(self, behaviour_set: str, inputs: Inputs) -> None:
         """Called on a set change: BS2 starts a new wall-following episode; BS1 starts fresh.
@@ -148,11 +152,24 @@ class BehaviourSets:
             self.random_walk.bounce(inputs.t, inputs.heading, ca.angle)  # type: ignore[union-attr]
         return ca
 
+    def _detour(self, inputs: Inputs) -> Output | None:
+        """Wall-following while a retreat is blocked, started afresh at each detour."""
+        if not inputs.detour:
+            self._detouring = False
+            return None
+        if not self._detouring:
+            self.wall_follower.start(inputs.proximity, inputs.proximity_max_m)
+            self._detouring = True
+        return self.wall_follower.step(inputs.proximity, inputs.dtheta)
+
     def _bs0(self, inputs: Inputs) -> Decision:
         walk = self.random_walk.step(inputs.t, inputs.heading, triggered=True)
+        follow = self._detour(inputs)
         ca = self._avoid(inputs)
         if ca is not None:
             return Decision(COLLISION_AVOIDANCE, ca)
+        if follow is not None:
+            return Decision(DETOUR, follow)
         if inputs.home is not None:
             return Decision(HOMING, inputs.home)
         return Decision(RANDOM_WALK, walk)
@@ -165,9 +182,10 @@ class BehaviourSets:
         else:
             too_close = any(n.rssi > self.s_rw for n in neighbours)
         walk = self.random_walk.step(inputs.t, inputs.heading, triggered=too_close)
+        follow = self._detour(inputs)
         ca = self._avoid(inputs)
         home = inputs.home
-        if walk is None and home is None:
+        if walk is None and home is None and follow is None:
             # the forces can matter only here (they rank below homing and random-walk), and
             # they are pure: dispersion is computed only when aggregation is inactive
             c, rule, sat = cfg.c, cfg.closest_rule, cfg.force_saturation_db
@@ -185,6 +203,8 @@ class BehaviourSets:
             return _RESTING
         if ca is not None:
             return Decision(COLLISION_AVOIDANCE, ca)
+        if follow is not None:
+            return Decision(DETOUR, follow)
         if home is not None:
             return Decision(HOMING, home)
         return Decision(RANDOM_WALK, walk)

@@ -53,7 +53,7 @@ class Controller:
         self._acquiescence = Acquiescence(config, dt)
         self._sets = BehaviourSets(config, np.random.default_rng(behaviour_seq), dt, robot_id)
         self._tether: Tether | Anchoring = (
-            Anchoring(config, robot_id) if config.exploration == "anchored" else Tether(config)
+            Anchoring(config, robot_id, dt) if config.exploration == "anchored" else Tether(config)
         )
         self._s_a = config.thresholds_dbm()[0]
         anchored = config.exploration == "anchored"
@@ -105,6 +105,7 @@ class Controller:
         chosen = choose_set(self._set, bool(smoothed), reached, acq.exhausted(), self.config.bs2)
         if chosen == BS2 and self._set != BS2:
             tether.start_episode(smoothed)
+        home = tether.direction(neighbours)
         inputs = _tuple_new(  # Inputs(...) without its Python-level __new__: the same tuple
             Inputs,
             (
@@ -115,7 +116,8 @@ class Controller:
                 obs.proximity_max_m,
                 obs.bumper,
                 neighbours,
-                tether.direction(neighbours),
+                home,
+                tether.detouring,
             ),
         )
         if chosen != self._set:

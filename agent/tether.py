@@ -55,6 +55,7 @@ class Tether:
         self.trail = Trail()
         self.anchors: tuple[int, ...] = ()
         self.homing: Homing | None = None
+        self.detouring = False  # the tether never detours (agent/detour.py: anchored mode)
 
     def observe(
         self,

@@ -287,7 +287,14 @@ class ControllerConfig(_Frozen):
     anchor_disperse_from_lower: bool = Field(
         False,
         description="anchored: dispersion (eq. 1) pushes a robot away from lower ids only, so a "
-        "deeper robot never pushes its anchor back towards the base (agent/controller.py)",
+        "deeper robot never pushes its anchor back towards the base (agent/behaviour_sets.py)",
+    )
+    anchor_detour_s: float = Field(
+        0.0,
+        ge=0,
+        le=3600,
+        description="anchored: a retreat blocked for 10 s follows the wall for up to this long "
+        "(agent/detour.py; 0: off)",
     )
     anchor_reception_window_ticks: int = Field(
         25,

@@ -18,6 +18,7 @@ DISPERSION = "dispersion"
 AGGREGATION = "aggregation"
 WALL_FOLLOWING = "wall-following"
 HOMING = "homing"  # beyond the paper: agent/behaviours/homing.py
+DETOUR = "detour"  # beyond the paper: wall-following round a blocked retreat (agent/detour.py)
 STOP = "stop"  # BS1 with no behaviour active: the robot rests by choice
 
 

@@ -74,6 +74,15 @@ class Trail:
         """Start a new trail here (the current pose is the first breadcrumb)."""
         self._crumbs = [(self.x, self.y)]
 
+    def goal(self) -> tuple[float, float] | None:
+        """The breadcrumb homing steers at (the newest), or None when there is none."""
+        return self._crumbs[-1] if self._crumbs else None
+
+    def skip(self) -> None:
+        """Give up the newest breadcrumb (:mod:`agent.detour`: it lies in a wall)."""
+        if self._crumbs:
+            self._crumbs.pop()
+
     def home(self) -> Vector | None:
         """A unit vector (robot frame) back along the trail; None when it is walked back."""
         while self._crumbs:
