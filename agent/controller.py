@@ -79,6 +79,16 @@ class Controller:
     def acquiescence(self) -> float:
         return self._acquiescence.value
 
+    @property
+    def patience(self) -> float:
+        """The acquiescence threshold now (it grows with each fruitless BS2 episode)."""
+        return self._acquiescence.threshold
+
+    @property
+    def exploration(self) -> Tether | Anchoring:
+        """The exploration rule's state (the tether or the anchoring), for observers."""
+        return self._tether
+
     def step(self, obs: Observation) -> Command:
         """One control step: everything the robot does on a tick."""
         dx, _, dtheta = obs.odometry

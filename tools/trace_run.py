@@ -34,7 +34,7 @@ from worldserver.episode import Episode  # noqa: E402
 
 
 def robot_state(rid: int, ctl: Controller, x: float, y: float, reach: bool) -> dict[str, Any]:
-    mode = ctl._tether  # the tether or the anchoring, whichever the mode runs
+    mode = ctl.exploration  # the tether or the anchoring, whichever the mode runs
     retreat = getattr(mode, "homing", None)
     return {
         "id": rid,
@@ -45,7 +45,7 @@ def robot_state(rid: int, ctl: Controller, x: float, y: float, reach: bool) -> d
         "behaviour": ctl.behaviour,
         "retreat": None if retreat is None else retreat.value,
         "anchors": list(getattr(mode, "anchors", ())),
-        "patience": round(ctl._acquiescence.threshold, 1),
+        "patience": round(ctl.patience, 1),
         "acquiescence": round(ctl.acquiescence, 1),
     }
 
