@@ -12,7 +12,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import replace
 from datetime import datetime
@@ -754,14 +754,49 @@ def _experiment_command(suite: str, default_runs: int) -> None:
         ] = False,
         radio: RadioOpt = None,
         pf_kernel: PfKernelOpt = None,
+        set_: Annotated[
+            list[str] | None,
+            typer.Option(
+                "--set",
+                help="KEY=VALUE: a scenario key set in every run, on top of each condition's "
+                "own (e.g. controller.anchor_detour_s=30; repeatable)",
+            ),
+        ] = None,
     ) -> None:
         kernel = None if pf_kernel is None else pf_kernel.value
+        extra = _parse_sets(set_ or ())
         _run_suite(
-            suite, runs, jobs, transport, max_time, out, tuple(only or ()), resume, radio, kernel
+            suite,
+            runs,
+            jobs,
+            transport,
+            max_time,
+            out,
+            tuple(only or ()),
+            resume,
+            radio,
+            kernel,
+            extra,
         )
 
     command.__doc__ = SUITE_HELP[suite]
     experiment_app.command(suite)(command)
+
+
+def _parse_sets(pairs: Sequence[str]) -> dict[str, Any]:
+    """`--set KEY=VALUE` pairs; VALUE is read as TOML (30, true, "x"), else as a bare string."""
+    import tomllib
+
+    parsed: dict[str, Any] = {}
+    for pair in pairs:
+        key, eq, value = pair.partition("=")
+        if not eq or not key.strip():
+            raise _usage(f"--set {pair!r}: expected KEY=VALUE, e.g. controller.c=3")
+        try:
+            parsed[key.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            parsed[key.strip()] = value.strip()
+    return parsed
 
 
 def _run_suite(
@@ -775,13 +810,17 @@ def _run_suite(
     resume: bool,
     radio: str | None,
     pf_kernel: str | None = None,
+    sets: dict[str, Any] | None = None,
 ) -> None:
     """`relayswarm experiment SUITE`: check, run with a progress line per run, print the table."""
+    from common import scenario as scen
     from relayswarm.experiment import SUITES, run_experiment, select, with_overrides
 
-    extra = {} if pf_kernel is None else {"controller.pf_kernel": pf_kernel}
+    extra = {**(sets or {}), **({} if pf_kernel is None else {"controller.pf_kernel": pf_kernel})}
     suite_conditions = with_overrides(SUITES[suite], extra)
     try:
+        if sets:  # an unknown key or a bad value fails here, not in every run
+            scen.load("office").with_overrides(**sets)
         conditions = select(suite_conditions, only)
         if radio is not None:
             from common.scenario import radio_preset

@@ -235,14 +235,17 @@ def test_pf_kernel_reaches_every_run_of_a_suite() -> None:
 
 
 @pytest.mark.e2e
-def test_pf_kernel_runs_are_not_reused_for_the_reference_kernel(tmp_path: Path) -> None:
+def test_pf_kernel_and_set_runs_are_not_reused_for_the_reference_kernel(tmp_path: Path) -> None:
     out = tmp_path / "k"
     base = ("experiment", "paper", "--runs", "1", "--max-time", "2", "--jobs", "1")
     base += ("--out", str(out), "--only", "office BS2 pf")
-    r = relayswarm(*base, "--pf-kernel", "numba", timeout=300)
+    sets = ("--set", "controller.anchor_detour_s=30", "--set", "controller.bs2=true")
+    r = relayswarm(*base, "--pf-kernel", "numba", *sets, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     key = json.loads((out / "runs" / "office_BS2_pf" / "s1" / "condition.json").read_text())
     assert key["overrides"]["controller.pf_kernel"] == "numba"
+    assert key["overrides"]["controller.anchor_detour_s"] == 30  # --set: read as TOML
+    assert key["overrides"]["controller.bs2"] is True
     r = relayswarm(*base, "--resume", timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "reused" not in r.stderr  # a numba run is no numpy run
@@ -250,3 +253,6 @@ def test_pf_kernel_runs_are_not_reused_for_the_reference_kernel(tmp_path: Path) 
     assert "controller.pf_kernel" not in key["overrides"]
     r = relayswarm("experiment", "paper", "--pf-kernel", "fortran", timeout=60)
     assert r.returncode == 2 and "fortran" in r.stderr
+    for bad, named in (("controller.nope=1", "controller.nope"), ("c", "KEY=VALUE")):
+        r = relayswarm("experiment", "paper", "--set", bad, timeout=60)
+        assert r.returncode == 2 and named in r.stderr, r.stderr
