@@ -14,13 +14,13 @@ import sys
 
 import numpy as np
 import pytest
-from test_behaviours import ROOM, _MiniWorld
 
 from agent.bearing import BearingUnavailable
 from agent.controller import Controller
 from common.messages import Command, Observation, Telemetry, decode, encode
 from common.radio import NominalRadio
 from common.scenario import ControllerConfig
+from tests.miniworld import ROOM, MiniWorld
 
 DT = 0.1
 FREE = (2.0,) * 16
@@ -342,7 +342,7 @@ def test_a_robot_pushed_against_a_wall_gives_up_and_explores(seed: int) -> None:
     radio = NominalRadio()
     rng = np.random.default_rng(seed)
     base = (-4.0, 5.0)  # a static neighbour 3.5 m above the robot: S > S_d, pushes it down
-    world = _MiniWorld(ROOM, (-4.0, 1.5, -1.2))
+    world = MiniWorld(ROOM, (-4.0, 1.5, -1.2))
     ctl = Controller(ControllerConfig(bearing="oracle"), 1, seed, world.dt)
     first_bs2, stuck_at = None, (0.0, 0.0)
     for tick in range(int(150 / world.dt)):
