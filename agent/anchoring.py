@@ -45,7 +45,7 @@ receiver's sensitivity) or else ``anchor_link_m`` (the floor as a free-space-equ
 distance), ``anchor_margin_sigmas``, ``anchor_margin_min_db``, ``anchor_hysteresis_db``,
 ``anchor_redundancy``, ``anchor_release_s``, ``anchor_reception_window_ticks``,
 ``anchor_disperse_from_lower`` (applied in :mod:`agent.behaviour_sets`), ``anchor_detour_s``
-(:mod:`agent.detour`), ``anchor_trail_window_m`` (:class:`agent.behaviours.homing.Trail`).
+(:mod:`agent.detour`).
 """
 
 from __future__ import annotations
@@ -89,7 +89,7 @@ class Anchoring:
         self._redundancy = config.anchor_redundancy
         self.margins = LinkMargins(config)
         self.reception = Reception(config, self.floor_dbm)
-        self.trail = Trail(cut_loops=True, loop_window_m=config.anchor_trail_window_m)
+        self.trail = Trail(cut_loops=True)
         self.trail.clear()
         self.anchors: tuple[int, ...] = ()
         self.homing: Retreat | None = None

@@ -296,13 +296,6 @@ class ControllerConfig(_Frozen):
         description="anchored: a retreat blocked for 10 s follows the wall for up to this long "
         "(agent/detour.py; 0: off)",
     )
-    anchor_trail_window_m: float | None = Field(
-        None,
-        gt=0,
-        le=100_000,
-        description="anchored: the trail cuts a loop only back to a breadcrumb dropped within "
-        "this many metres of driving (agent/behaviours/homing.py; None: any breadcrumb)",
-    )
     anchor_reception_window_ticks: int = Field(
         25,
         ge=1,

@@ -143,9 +143,9 @@ def test_an_episode_the_tether_cuts_short_does_not_grow_patience() -> None:
     assert acq.threshold == pytest.approx(1.5)  # spent: patience grows
 
 
-def _square(trail: Trail, side_m: float, laps: int = 1) -> None:
-    """Drive laps of a square (counter-clockwise, 0.1 m steps) back to where it started."""
-    for _ in range(4 * laps):
+def _square(trail: Trail, side_m: float) -> None:
+    """Drive a square (counter-clockwise, 0.1 m steps) back to where it started."""
+    for _ in range(4):
         for _ in range(round(side_m / 0.1)):
             trail.move(0.1, 0.0, 0.0)
         trail.move(0.0, 0.0, math.pi / 2)
@@ -163,16 +163,3 @@ def test_a_closed_loop_is_cut_so_the_way_back_skips_it() -> None:
         lengths[cut] = len(trail) - out
     assert lengths[False] >= 12  # a crumb every 0.5-0.6 m of the loop
     assert lengths[True] <= 2  # the loop is gone: the way back is the 3 m out
-
-
-def test_the_loop_window_keeps_loops_longer_than_it() -> None:
-    """A loop closed after more driving than the window stays: drift may make it a false one."""
-    windowed = Trail(cut_loops=True, loop_window_m=5.0)
-    windowed.clear()
-    _square(windowed, 2.0)  # 8 m of driving before the loop closes: more than 5 m
-    assert len(windowed) >= 12
-    small = Trail(cut_loops=True, loop_window_m=5.0)
-    small.clear()
-    _square(small, 1.0)  # a 4 m loop: inside the window, cut
-    assert len(small) <= 2
-    assert windowed.driven == pytest.approx(8.0)

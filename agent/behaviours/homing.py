@@ -18,7 +18,6 @@ at the end, up to 30 m, headings by up to 80 degrees, so old breadcrumbs can lie
 from __future__ import annotations
 
 import math
-from bisect import bisect_left
 
 from agent.behaviours import Vector
 
@@ -34,20 +33,15 @@ class Trail:
     With ``cut_loops`` (the ``anchored`` mode keeps one trail for the whole run), a breadcrumb
     dropped within :data:`SPACING_M` of an older one (not among the last :data:`LOOP_SKIP`)
     cuts the loop in between: the trail stays the loop-free way back, not every detour of a
-    random walk. With ``loop_window_m`` only breadcrumbs dropped within that much driving
-    qualify: two poses that dead reckoning puts side by side after hundreds of metres of drift
-    may be metres apart, so a cut to an old crumb jumps the way back through a wall.
+    random walk.
     """
 
-    def __init__(self, cut_loops: bool = False, loop_window_m: float | None = None) -> None:
+    def __init__(self, cut_loops: bool = False) -> None:
         self.x = 0.0
         self.y = 0.0
         self.theta = 0.0
-        self.driven = 0.0  # odometer, m
         self._crumbs: list[tuple[float, float]] = []
-        self._driven_at: list[float] = []  # the odometer at each crumb (increasing)
         self._cut_loops = cut_loops
-        self._window = loop_window_m
 
     def __len__(self) -> int:
         return len(self._crumbs)
@@ -58,33 +52,27 @@ class Trail:
         self.x += c * dx - s * dy
         self.y += s * dx + c * dy
         self.theta += dtheta
-        self.driven += math.hypot(dx, dy)
         last = self._crumbs[-1] if self._crumbs else None
         if last is None or math.hypot(self.x - last[0], self.y - last[1]) >= SPACING_M:
             self._crumbs.append((self.x, self.y))
-            self._driven_at.append(self.driven)
             if len(self._crumbs) > MAX_CRUMBS:
-                del self._crumbs[0], self._driven_at[0]
+                del self._crumbs[0]
             if self._cut_loops:
                 self._cut_loop()
 
     def _cut_loop(self) -> None:
         x, y = self.x, self.y
         crumbs = self._crumbs
-        window = self._window
-        first = 0 if window is None else bisect_left(self._driven_at, self.driven - window)
-        for k in range(first, len(crumbs) - LOOP_SKIP - 1):
+        for k in range(len(crumbs) - LOOP_SKIP - 1):
             cx, cy = crumbs[k]
             if (cx - x) ** 2 + (cy - y) ** 2 < SPACING_M * SPACING_M:
-                del crumbs[k + 1 :], self._driven_at[k + 1 :]
+                del crumbs[k + 1 :]
                 crumbs.append((x, y))
-                self._driven_at.append(self.driven)
                 return
 
     def clear(self) -> None:
         """Start a new trail here (the current pose is the first breadcrumb)."""
         self._crumbs = [(self.x, self.y)]
-        self._driven_at = [self.driven]
 
     def goal(self) -> tuple[float, float] | None:
         """The breadcrumb homing steers at (the newest), or None when there is none."""
@@ -94,7 +82,6 @@ class Trail:
         """Give up the newest breadcrumb (:mod:`agent.detour`: it lies in a wall)."""
         if self._crumbs:
             self._crumbs.pop()
-            self._driven_at.pop()
 
     def home(self) -> Vector | None:
         """A unit vector (robot frame) back along the trail; None when it is walked back."""
@@ -104,7 +91,6 @@ class Trail:
             if math.hypot(ex, ey) >= REACHED_M or len(self._crumbs) == 1:
                 break
             self._crumbs.pop()
-            self._driven_at.pop()
         if not self._crumbs:
             return None
         tx, ty = self._crumbs[-1]
@@ -112,7 +98,6 @@ class Trail:
         distance = math.hypot(ex, ey)
         if distance < REACHED_M:  # the first breadcrumb: the trail is walked back
             self._crumbs.clear()
-            self._driven_at.clear()
             return None
         bearing = math.atan2(ey, ex) - self.theta
         return Vector(math.cos(bearing), math.sin(bearing))
