@@ -39,12 +39,19 @@ makes them follow, and the chain contracts: in the office (seed 2) retreats took
 30-40 m out ended 11-18 m from the base (docs/results.md, session 8). Collision-avoidance and
 random-walk still react to every neighbour.
 
+Aggregation towards those who came before (``anchor_aggregate_to_lower``): eq. 2 likewise sums
+over the lower-id neighbours only. With both options a robot's forces look only back along the
+chain: it keeps between S_d and S_a of the c closest routers placed before it and on the far
+side of them, so each new robot settles on the rim of those already placed (incremental
+deployment) instead of inside the mesh, and nobody behind it drags it back.
+
 Reads: ``Observation.rssi`` (smoothed by :mod:`agent.neighbours`, raw for the margins),
 ``Observation.odometry``, its own robot id. Parameters: ``anchor_floor_dbm`` (the floor: the
 receiver's sensitivity) or else ``anchor_link_m`` (the floor as a free-space-equivalent
 distance), ``anchor_margin_sigmas``, ``anchor_margin_min_db``, ``anchor_hysteresis_db``,
 ``anchor_redundancy``, ``anchor_release_s``, ``anchor_reception_window_ticks``,
-``anchor_disperse_from_lower`` (applied in :mod:`agent.behaviour_sets`), ``anchor_detour_s``
+``anchor_disperse_from_lower`` and ``anchor_aggregate_to_lower`` (applied in
+:mod:`agent.behaviour_sets`), ``anchor_detour_s``
 (:mod:`agent.detour`).
 """
 

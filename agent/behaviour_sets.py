@@ -18,7 +18,8 @@ after collision-avoidance in BS0 and BS1 while the tether says so (in the anchor
 ``anchor_detour_s``, a blocked retreat's detour, wall-following, takes homing's place);
 BS2: collision-avoidance > wall-following.
 With ``anchor_disperse_from_lower`` (anchored mode), dispersion's eq. 1 sums over the lower ids
-only instead of every neighbour (:mod:`agent.anchoring`).
+only instead of every neighbour; with ``anchor_aggregate_to_lower``, aggregation's eq. 2 does
+(:mod:`agent.anchoring`).
 
 Each decision also tells acquiescence whether BS1 was positioning the robot (aggregation or
 dispersion won) or was trying to and got overruled by collision-avoidance. Entering BS2
@@ -115,9 +116,11 @@ class BehaviourSets:
         robot_id: int | None = None,
     ) -> None:
         self._cfg = config
-        lower_only = config.exploration == "anchored" and config.anchor_disperse_from_lower
-        # eq. 1 over the ids below this one only (anchor_disperse_from_lower); None: everyone
-        self._disperse_below = robot_id if lower_only else None
+        anchored = config.exploration == "anchored"
+        # eq. 1 / eq. 2 over the ids below this one only (anchor_disperse_from_lower,
+        # anchor_aggregate_to_lower); None: over everyone, as the paper
+        self._disperse_below = robot_id if anchored and config.anchor_disperse_from_lower else None
+        self._aggregate_below = robot_id if anchored and config.anchor_aggregate_to_lower else None
         self.s_a, self.s_d, self.s_rw = config.thresholds_dbm()
         self.random_walk = RandomWalk(config.random_walk_duration_s, rng)
         self.wall_follower = WallFollower(config, rng, dt)
@@ -189,12 +192,10 @@ class BehaviourSets:
             # the forces can matter only here (they rank below homing and random-walk), and
             # they are pure: dispersion is computed only when aggregation is inactive
             c, rule, sat = cfg.c, cfg.closest_rule, cfg.force_saturation_db
-            name, force = AGGREGATION, aggregation(neighbours, self.s_a, cfg.m_a, c, rule, sat)
+            towards = _below(neighbours, self._aggregate_below)
+            name, force = AGGREGATION, aggregation(towards, self.s_a, cfg.m_a, c, rule, sat)
             if force is None:
-                away, below = neighbours, self._disperse_below
-                if below is not None:
-                    keep = Ranked if isinstance(neighbours, Ranked) else list  # order kept
-                    away = keep(n for n in neighbours if n.id < below)
+                away = _below(neighbours, self._disperse_below)
                 name, force = DISPERSION, dispersion(away, self.s_d, cfg.m_d, c, rule, sat)
             if ca is not None:
                 return Decision(COLLISION_AVOIDANCE, ca, interrupted=force is not None)
@@ -215,3 +216,11 @@ class BehaviourSets:
         if ca is not None:
             return Decision(COLLISION_AVOIDANCE, ca)
         return Decision(WALL_FOLLOWING, follow)
+
+
+def _below(neighbours: Sequence[Neighbour], robot_id: int | None) -> Sequence[Neighbour]:
+    """The neighbours with ids below ``robot_id``, in their order (None: all of them)."""
+    if robot_id is None:
+        return neighbours
+    keep = Ranked if isinstance(neighbours, Ranked) else list  # a ranked list stays one
+    return keep(n for n in neighbours if n.id < robot_id)

@@ -289,6 +289,11 @@ class ControllerConfig(_Frozen):
         description="anchored: dispersion (eq. 1) pushes a robot away from lower ids only, so a "
         "deeper robot never pushes its anchor back towards the base (agent/behaviour_sets.py)",
     )
+    anchor_aggregate_to_lower: bool = Field(
+        False,
+        description="anchored: aggregation (eq. 2) pulls a robot towards lower ids only, so a "
+        "robot is never drawn back by those that follow it (agent/behaviour_sets.py)",
+    )
     anchor_detour_s: float = Field(
         0.0,
         ge=0,

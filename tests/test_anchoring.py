@@ -294,3 +294,25 @@ def test_dispersion_from_lower_ids_only_ignores_a_close_follower() -> None:
             Observation(tick, tick * DT, STILL, rays, 2.0, False, {2: anchor, 9: close})
         )
     assert paper_rule.behaviour == "dispersion"  # without the option, eq. 1 over everyone
+
+
+def test_aggregation_to_lower_ids_only_is_not_drawn_by_a_far_follower() -> None:
+    cfg = CFG.model_copy(update={"anchor_aggregate_to_lower": True, "anchor_release_s": 0.0})
+    s_a = cfg.thresholds_dbm()[0]
+    rays = (2.0,) * 16
+
+    def behaviour(config: ControllerConfig, robot_id: int, heard: dict[int, float]) -> str:
+        ctl = Controller(config, robot_id=robot_id, seed=1, dt=DT)
+        for tick in range(HEARD):
+            ctl.step(Observation(tick, tick * DT, STILL, rays, 2.0, False, heard))
+        return ctl.behaviour
+
+    far = s_a - 3.0  # weaker than S_a: eq. 2 pulls towards it
+    anchor = s_a + 0.2  # between S_a and S_d: neither force acts on it
+    assert behaviour(cfg, 5, {2: anchor, 9: far}) == "stop"  # 9 follows 5: 5 stays
+    assert behaviour(cfg, 9, {2: anchor, 5: far}) == "aggregation"  # 5 came before 9
+    paper_rule = CFG.model_copy(update={"anchor_release_s": 0.0})
+    assert behaviour(paper_rule, 5, {2: anchor, 9: far}) == "aggregation"  # eq. 2 over all
+    # the option is the anchored mode's: the paper's mode keeps eq. 2 over everyone
+    paper_mode = cfg.model_copy(update={"exploration": "paper"})
+    assert behaviour(paper_mode, 5, {2: anchor, 9: far}) == "aggregation"
