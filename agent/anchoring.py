@@ -84,7 +84,7 @@ class Anchoring:
     ``start_episode``, ``direction``, ``homing``, ``may_explore``).
     """
 
-    def __init__(self, config: ControllerConfig, robot_id: int, dt: float = 0.2) -> None:
+    def __init__(self, config: ControllerConfig, robot_id: int, dt: float) -> None:
         self.enabled = config.exploration == "anchored"
         self.robot_id = robot_id
         self.floor_dbm = (

@@ -113,7 +113,7 @@ class BehaviourSets:
         config: ControllerConfig,
         rng: np.random.Generator,
         dt: float,
-        robot_id: int | None = None,
+        robot_id: int,
     ) -> None:
         self._cfg = config
         anchored = config.exploration == "anchored"

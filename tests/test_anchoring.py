@@ -68,20 +68,20 @@ def test_margin_uses_the_prior_until_heard_enough_and_forgets_the_departed() -> 
 
 
 def test_only_lower_ids_anchor() -> None:
-    a = Anchoring(CFG, robot_id=5)
+    a = Anchoring(CFG, robot_id=5, dt=DT)
     strong = FLOOR + 15.0
     feed(a, {6: strong, 9: strong})  # higher ids only: a lower-id robot never waits for them
     assert a.anchors == () and a.homing is Retreat.LOST
-    a = Anchoring(CFG, robot_id=5)
+    a = Anchoring(CFG, robot_id=5, dt=DT)
     feed(a, {4: strong, 6: strong}, ticks=HEARD)
     assert a.anchors == (4,) and a.homing is None
-    a = Anchoring(CFG, robot_id=1)
+    a = Anchoring(CFG, robot_id=1, dt=DT)
     feed(a, {0: strong, 2: strong, 3: strong}, ticks=HEARD)  # the base: robot 1's only anchor
     assert a.anchors == (0,)
 
 
 def test_weak_lower_link_starts_a_retreat_that_ends_above_the_hysteresis() -> None:
-    a = Anchoring(CFG, robot_id=3)
+    a = Anchoring(CFG, robot_id=3, dt=DT)
     margin = LinkMargins(CFG).margin(1)  # the prior's margin, before any reading
     a.reception.share[1] = 1.0  # heard on every tick so far: the RSSI alone decides here
     feed(a, {1: FLOOR + margin + 0.1}, ticks=3)
@@ -95,7 +95,7 @@ def test_weak_lower_link_starts_a_retreat_that_ends_above_the_hysteresis() -> No
 
 
 def test_a_vanished_anchor_is_replaced_by_another_lower_id() -> None:
-    a = Anchoring(CFG, robot_id=7)
+    a = Anchoring(CFG, robot_id=7, dt=DT)
     strong = FLOOR + 12.0
     feed(a, {2: strong, 4: strong}, ticks=HEARD)
     assert a.anchors == (2, 4)
@@ -107,7 +107,7 @@ def test_a_vanished_anchor_is_replaced_by_another_lower_id() -> None:
 
 def test_redundancy_keeps_bs2_for_robots_with_a_spare_path() -> None:
     cfg = CFG.model_copy(update={"anchor_redundancy": 2})
-    a = Anchoring(cfg, robot_id=6)
+    a = Anchoring(cfg, robot_id=6, dt=DT)
     strong = FLOOR + 12.0
     feed(a, {3: strong, 9: strong}, ticks=HEARD)
     assert a.homing is None and not a.may_explore()  # anchored, but one path only
@@ -116,7 +116,7 @@ def test_redundancy_keeps_bs2_for_robots_with_a_spare_path() -> None:
 
 
 def test_after_the_trail_it_steers_at_the_strongest_lower_id() -> None:
-    a = Anchoring(CFG, robot_id=4)
+    a = Anchoring(CFG, robot_id=4, dt=DT)
     feed(a, {2: FLOOR - 1.0, 3: FLOOR - 3.0, 5: FLOOR + 9.0})
     assert a.homing is Retreat.WEAK
     neighbours = [
@@ -129,7 +129,7 @@ def test_after_the_trail_it_steers_at_the_strongest_lower_id() -> None:
 
 
 def test_paper_mode_is_untouched() -> None:
-    a = Anchoring(ControllerConfig(), robot_id=3)
+    a = Anchoring(ControllerConfig(), robot_id=3, dt=DT)
     assert not feed(a, {9: FLOOR - 20.0}, in_bs2=True)
     assert a.homing is None and a.may_explore()
 
@@ -152,7 +152,7 @@ def test_a_robot_driving_away_turns_back_before_its_only_anchor_link_breaks() ->
     """Driven straight away from its anchor (as dispersion or wall-following might)."""
     anchor = (0.0, 0.0)
     robot = Unicycle(5.0, 0.0)
-    a = Anchoring(CFG, robot_id=2)
+    a = Anchoring(CFG, robot_id=2, dt=DT)
     rng = np.random.default_rng(3)
     farthest = 0.0
     retreats = 0
@@ -244,7 +244,7 @@ def _censored_link(a: Anchoring, mean: float, ticks: int, seed: int = 4) -> tupl
 
 
 def test_a_link_below_sensitivity_never_anchors_though_its_rssi_says_it_might() -> None:
-    a = Anchoring(CFG, robot_id=2)
+    a = Anchoring(CFG, robot_id=2, dt=DT)
     anchored, top = _censored_link(a, mean=FLOOR - 3.0, ticks=3000)
     assert top > FLOOR + a.margins.margin(1) + CFG.anchor_hysteresis_db  # the RSSI alone lies
     assert anchored == 0
@@ -252,7 +252,7 @@ def test_a_link_below_sensitivity_never_anchors_though_its_rssi_says_it_might() 
 
 
 def test_a_link_well_above_sensitivity_anchors_within_a_few_seconds() -> None:
-    a = Anchoring(CFG, robot_id=2)
+    a = Anchoring(CFG, robot_id=2, dt=DT)
     anchored, _ = _censored_link(a, mean=FLOOR + 6.0, ticks=300)
     assert anchored >= 300 - 40  # 20 ticks (4 s) of steady reception, then always
 

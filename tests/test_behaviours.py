@@ -323,8 +323,8 @@ def test_bs1_decides_the_same_on_a_ranked_list_and_on_a_plain_one() -> None:
     # BS1 reads "too close" off the first of a Ranked list, and any() of a plain one; both,
     # walking and bouncing with the same random stream, must give the same decisions
     s_a, _, s_rw = CFG.thresholds_dbm()
-    a = BehaviourSets(CFG, np.random.default_rng(7), 0.2)
-    b = BehaviourSets(CFG, np.random.default_rng(7), 0.2)
+    a = BehaviourSets(CFG, np.random.default_rng(7), 0.2, robot_id=1)
+    b = BehaviourSets(CFG, np.random.default_rng(7), 0.2, robot_id=1)
     rng = np.random.default_rng(8)
     seen = set()
     for tick in range(600):
