@@ -6,6 +6,10 @@ margin (:mod:`agent.link_margin`). A link's level is its smoothed RSSI, capped b
 share of ticks it is heard on implies (:mod:`agent.reception`: near the floor, readings below
 sensitivity never arrive, so the RSSI alone reads too high). Those neighbours are its anchors.
 
+With ``anchor_links`` = L > 1 a robot counts as anchored only with min(k, L) anchors: with
+two, the loss of any one router or link leaves every robot with an anchor, so no single
+failure cuts anyone off (biconnected towards the base, by the same induction).
+
 - Anchored: the paper's controller runs unchanged (BS1's forces, BS2's exploration), except
   that BS2 may start only with at least ``anchor_redundancy`` anchors (two buy a spare path
   before a robot stretches away).
@@ -49,7 +53,7 @@ Reads: ``Observation.rssi`` (smoothed by :mod:`agent.neighbours`, raw for the ma
 ``Observation.odometry``, its own robot id. Parameters: ``anchor_floor_dbm`` (the floor: the
 receiver's sensitivity) or else ``anchor_link_m`` (the floor as a free-space-equivalent
 distance), ``anchor_margin_sigmas``, ``anchor_margin_min_db``, ``anchor_hysteresis_db``,
-``anchor_redundancy``, ``anchor_release_s``, ``anchor_reception_window_ticks``,
+``anchor_redundancy``, ``anchor_links``, ``anchor_release_s``, ``anchor_reception_window_ticks``,
 ``anchor_disperse_from_lower`` and ``anchor_aggregate_to_lower`` (applied in
 :mod:`agent.behaviour_sets`), ``anchor_detour_s``
 (:mod:`agent.detour`).
@@ -94,6 +98,8 @@ class Anchoring:
         )
         self._hysteresis = config.anchor_hysteresis_db
         self._redundancy = config.anchor_redundancy
+        # anchors this robot keeps: robot k has only k lower ids (the base among them)
+        self._need = min(robot_id, config.anchor_links)
         self.margins = LinkMargins(config)
         self.reception = Reception(config, self.floor_dbm)
         self.trail = Trail(cut_loops=True)
@@ -122,11 +128,12 @@ class Anchoring:
         self._lower = {n: level(n, s) for n, s in smoothed.items() if n < k}
         floor, margin = self.floor_dbm, self.margins.margin
         self.anchors = tuple(sorted(n for n, s in self._lower.items() if s >= floor + margin(n)))
+        need = self._need
         if self.homing is not None:
             restore = self._hysteresis
-            if any(s >= floor + margin(n) + restore for n, s in self._lower.items()):
+            if sum(s >= floor + margin(n) + restore for n, s in self._lower.items()) >= need:
                 self.homing = None
-        elif not self.anchors:
+        elif len(self.anchors) < need:
             self.homing = Retreat.WEAK if self._lower else Retreat.LOST
         return in_bs2 and self.homing is not None
 

@@ -284,6 +284,13 @@ class ControllerConfig(_Frozen):
     anchor_redundancy: int = Field(
         1, ge=1, le=10, description="anchored: lower-id anchors needed before BS2 may start"
     )
+    anchor_links: int = Field(
+        1,
+        ge=1,
+        le=10,
+        description="anchored: lower-id anchors a robot keeps (robot k: at most k); with 2 the "
+        "loss of any one router leaves every robot anchored (agent/anchoring.py)",
+    )
     anchor_disperse_from_lower: bool = Field(
         False,
         description="anchored: dispersion (eq. 1) pushes a robot away from lower ids only, so a "

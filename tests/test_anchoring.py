@@ -115,6 +115,24 @@ def test_redundancy_keeps_bs2_for_robots_with_a_spare_path() -> None:
     assert a.may_explore()
 
 
+def test_two_links_a_robot_with_one_anchor_retreats_until_it_has_two() -> None:
+    cfg = CFG.model_copy(update={"anchor_links": 2})
+    strong = FLOOR + 12.0
+    a = Anchoring(cfg, robot_id=6, dt=DT)
+    feed(a, {3: strong, 9: strong}, ticks=HEARD)  # one lower id: a single point of failure
+    assert a.anchors == (3,) and a.homing is Retreat.WEAK
+    feed(a, {3: strong, 5: strong, 9: strong}, ticks=HEARD)
+    assert a.anchors == (3, 5) and a.homing is None
+    feed(a, {5: strong, 9: strong})  # robot 3 vanished: one anchor left, walk back
+    assert a.homing is Retreat.WEAK
+    one = Anchoring(cfg, robot_id=1, dt=DT)  # robot 1 has one lower id, the base: it needs one
+    feed(one, {0: strong, 4: strong}, ticks=HEARD)
+    assert one.anchors == (0,) and one.homing is None
+    default = Anchoring(CFG, robot_id=6, dt=DT)  # one link, as before
+    feed(default, {3: strong, 9: strong}, ticks=HEARD)
+    assert default.homing is None
+
+
 def test_after_the_trail_it_steers_at_the_strongest_lower_id() -> None:
     a = Anchoring(CFG, robot_id=4, dt=DT)
     feed(a, {2: FLOOR - 1.0, 3: FLOOR - 3.0, 5: FLOOR + 9.0})
