@@ -55,8 +55,7 @@ receiver's sensitivity) or else ``anchor_link_m`` (the floor as a free-space-equ
 distance), ``anchor_margin_sigmas``, ``anchor_margin_min_db``, ``anchor_hysteresis_db``,
 ``anchor_redundancy``, ``anchor_links``, ``anchor_release_s``, ``anchor_reception_window_ticks``,
 ``anchor_disperse_from_lower`` and ``anchor_aggregate_to_lower`` (applied in
-:mod:`agent.behaviour_sets`), ``anchor_detour_s``
-(:mod:`agent.detour`).
+:mod:`agent.behaviour_sets`), ``anchor_detour_s`` (:mod:`agent.detour`).
 """
 
 from __future__ import annotations
