@@ -25,6 +25,14 @@ one link deeper in costs fewer routers and leaves more to spread.
   the trail is walked back and a lower-id neighbour is heard at all, it steers at the strongest
   one's estimated bearing.
 
+A slow retreat (``anchor_retreat_speed`` = f < 1). A robot that is still linked (some lower-id
+level at or above the floor, only short of the margin) walks back at f of its top speed; one
+cut off walks back at full speed. Why: a retreating router moves away from the routers anchored
+to it, and they, walking their own trails back at the same speed, never close the gap until it
+stops; in the office (seed 5, c = 2, both forces from lower ids) most falls of connectivity
+began with the cut-off subtree's root anchored to a router that was itself retreating
+(docs/results.md, session 11).
+
 Why it gives a connected network: if every robot is anchored then robot k has a link to some
 j < k, j to some i < j, and so on down to 0: every robot has a path to the base, whatever the
 floor plan, with no message exchanged. A robot only ever breaks the invariant for the few ticks
@@ -56,7 +64,8 @@ Reads: ``Observation.rssi`` (smoothed by :mod:`agent.neighbours`, raw for the ma
 ``Observation.odometry``, its own robot id. Parameters: ``anchor_floor_dbm`` (the floor: the
 receiver's sensitivity) or else ``anchor_link_m`` (the floor as a free-space-equivalent
 distance), ``anchor_margin_sigmas``, ``anchor_margin_min_db``, ``anchor_hysteresis_db``,
-``anchor_redundancy``, ``anchor_links``, ``anchor_links_root``, ``anchor_release_s``,
+``anchor_redundancy``, ``anchor_links``, ``anchor_links_root``, ``anchor_retreat_speed``,
+``anchor_release_s``,
 ``anchor_reception_window_ticks``, ``anchor_disperse_from_lower`` and
 ``anchor_aggregate_to_lower`` (applied in :mod:`agent.behaviour_sets`), ``anchor_detour_s``
 (:mod:`agent.detour`).
@@ -101,6 +110,7 @@ class Anchoring:
         )
         self._hysteresis = config.anchor_hysteresis_db
         self._redundancy = config.anchor_redundancy
+        self._slow = config.anchor_retreat_speed
         # anchors this robot keeps: robot k has only k lower ids (the base among them)
         root = config.anchor_links_root
         links = config.anchor_links if root is None or robot_id <= root else 1
@@ -142,6 +152,11 @@ class Anchoring:
             self.homing = Retreat.WEAK if self._lower else Retreat.LOST
         return in_bs2 and self.homing is not None
 
+    def linked(self) -> bool:
+        """Some lower-id neighbour is still at or above the link floor (margin aside)."""
+        floor = self.floor_dbm
+        return any(s >= floor for s in self._lower.values())
+
     def start_episode(self, smoothed: Mapping[int, float]) -> None:
         """Nothing to hold on to beyond the anchors, which are re-judged every tick."""
 
@@ -161,7 +176,11 @@ class Anchoring:
         vector = self.trail.home()
         if vector is not None:
             self.detouring = self.detour.update(self.trail)
-            return None if self.detouring else vector
+            if self.detouring:
+                return None
+            if self._slow < 1.0 and self.linked():
+                return Vector(vector.x * self._slow, vector.y * self._slow)
+            return vector
         self.trail.clear()  # walked all the way back: the trail starts again here
         lower = [n for n in neighbours if n.id < self.robot_id]
         if not lower:

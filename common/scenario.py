@@ -298,6 +298,14 @@ class ControllerConfig(_Frozen):
         description="anchored: only robots 1..this keep anchor_links anchors, the rest one "
         "(None: every robot); the chain's root carries the most routers behind it",
     )
+    anchor_retreat_speed: float = Field(
+        1.0,
+        gt=0,
+        le=1,
+        description="anchored: a retreat while some lower-id link is still above the floor "
+        "drives at this share of the top speed, so its followers, retreating at full speed "
+        "once cut off, catch up (agent/anchoring.py; 1: off)",
+    )
     anchor_disperse_from_lower: bool = Field(
         False,
         description="anchored: dispersion (eq. 1) pushes a robot away from lower ids only, so a "

@@ -144,6 +144,29 @@ def test_two_links_at_the_root_only_robots_past_it_keep_one() -> None:
     assert deeper.anchors == (3,) and deeper.homing is None  # past the root: one will do
 
 
+def test_slow_retreat_while_still_linked_full_speed_once_cut_off() -> None:
+    cfg = CFG.model_copy(update={"anchor_retreat_speed": 0.5})
+    a = Anchoring(cfg, robot_id=4, dt=DT)
+    for _ in range(HEARD):  # drive 6 m out with a strong anchor: a trail to walk back
+        a.observe((0.1, 0.0, 0.0), {2: FLOOR + 12.0}, in_bs2=False, rssi={2: FLOOR + 12.0})
+    thin = FLOOR + 0.5  # above the floor, below floor + margin (at least 1 dB)
+    feed(a, {2: thin}, ticks=5)
+    assert a.homing is Retreat.WEAK and a.linked()
+    v = a.direction()
+    assert v is not None and v.norm == pytest.approx(0.5)
+    assert to_velocity(v, cfg).linear <= 0.5 * cfg.max_speed_mps
+    feed(a, {2: FLOOR - 4.0}, ticks=5)  # the anchor is gone below the floor: hurry
+    assert a.homing is Retreat.WEAK and not a.linked()
+    v = a.direction()
+    assert v is not None and v.norm == pytest.approx(1.0)
+    default = Anchoring(CFG, robot_id=4, dt=DT)  # the default walks back at full speed
+    for _ in range(HEARD):
+        default.observe((0.1, 0.0, 0.0), {2: FLOOR + 12.0}, in_bs2=False, rssi={2: FLOOR + 12.0})
+    feed(default, {2: thin}, ticks=5)
+    v = default.direction()
+    assert default.homing is Retreat.WEAK and v is not None and v.norm == pytest.approx(1.0)
+
+
 def test_after_the_trail_it_steers_at_the_strongest_lower_id() -> None:
     a = Anchoring(CFG, robot_id=4, dt=DT)
     feed(a, {2: FLOOR - 1.0, 3: FLOOR - 3.0, 5: FLOOR + 9.0})
