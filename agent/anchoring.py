@@ -8,10 +8,7 @@ sensitivity never arrive, so the RSSI alone reads too high). Those neighbours ar
 
 With ``anchor_links`` = L > 1 a robot counts as anchored only with min(k, L) anchors: with
 two, the loss of any one router or link leaves every robot with an anchor, so no single
-failure cuts anyone off (biconnected towards the base, by the same induction). With
-``anchor_links_root`` = R only robots 1..R keep L anchors: the first robots out form the chain's
-root, and a retreat there cuts off everyone deeper (docs/results.md, session 10's trace), while
-one link deeper in costs fewer routers and leaves more to spread.
+failure cuts anyone off (biconnected towards the base, by the same induction).
 
 - Anchored: the paper's controller runs unchanged (BS1's forces, BS2's exploration), except
   that BS2 may start only with at least ``anchor_redundancy`` anchors (two buy a spare path
@@ -64,7 +61,7 @@ Reads: ``Observation.rssi`` (smoothed by :mod:`agent.neighbours`, raw for the ma
 ``Observation.odometry``, its own robot id. Parameters: ``anchor_floor_dbm`` (the floor: the
 receiver's sensitivity) or else ``anchor_link_m`` (the floor as a free-space-equivalent
 distance), ``anchor_margin_sigmas``, ``anchor_margin_min_db``, ``anchor_hysteresis_db``,
-``anchor_redundancy``, ``anchor_links``, ``anchor_links_root``, ``anchor_retreat_speed``,
+``anchor_redundancy``, ``anchor_links``, ``anchor_retreat_speed``,
 ``anchor_release_s``,
 ``anchor_reception_window_ticks``, ``anchor_disperse_from_lower`` and
 ``anchor_aggregate_to_lower`` (applied in :mod:`agent.behaviour_sets`), ``anchor_detour_s``
@@ -112,9 +109,7 @@ class Anchoring:
         self._redundancy = config.anchor_redundancy
         self._slow = config.anchor_retreat_speed
         # anchors this robot keeps: robot k has only k lower ids (the base among them)
-        root = config.anchor_links_root
-        links = config.anchor_links if root is None or robot_id <= root else 1
-        self._need = min(robot_id, links)
+        self._need = min(robot_id, config.anchor_links)
         self.margins = LinkMargins(config)
         self.reception = Reception(config, self.floor_dbm)
         self.trail = Trail(cut_loops=True)

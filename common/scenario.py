@@ -291,13 +291,6 @@ class ControllerConfig(_Frozen):
         description="anchored: lower-id anchors a robot keeps (robot k: at most k); with 2 the "
         "loss of any one router leaves every robot anchored (agent/anchoring.py)",
     )
-    anchor_links_root: int | None = Field(
-        None,
-        ge=1,
-        le=10_000,
-        description="anchored: only robots 1..this keep anchor_links anchors, the rest one "
-        "(None: every robot); the chain's root carries the most routers behind it",
-    )
     anchor_retreat_speed: float = Field(
         1.0,
         gt=0,

@@ -133,17 +133,6 @@ def test_two_links_a_robot_with_one_anchor_retreats_until_it_has_two() -> None:
     assert default.homing is None
 
 
-def test_two_links_at_the_root_only_robots_past_it_keep_one() -> None:
-    cfg = CFG.model_copy(update={"anchor_links": 2, "anchor_links_root": 4})
-    strong = FLOOR + 12.0
-    root = Anchoring(cfg, robot_id=4, dt=DT)
-    feed(root, {3: strong, 9: strong}, ticks=HEARD)
-    assert root.homing is Retreat.WEAK  # robot 4 is in the root: two anchors
-    deeper = Anchoring(cfg, robot_id=5, dt=DT)
-    feed(deeper, {3: strong, 9: strong}, ticks=HEARD)
-    assert deeper.anchors == (3,) and deeper.homing is None  # past the root: one will do
-
-
 def test_slow_retreat_while_still_linked_full_speed_once_cut_off() -> None:
     cfg = CFG.model_copy(update={"anchor_retreat_speed": 0.5})
     a = Anchoring(cfg, robot_id=4, dt=DT)
