@@ -26,8 +26,8 @@ A slow retreat (``anchor_retreat_speed`` = f < 1). A robot that is still linked 
 level at or above the floor, only short of the margin) walks back at f of its top speed; one
 cut off walks back at full speed. Why: a retreating router moves away from the routers anchored
 to it, and they, walking their own trails back at the same speed, never close the gap until it
-stops; in the office (seed 5, c = 2, both forces from lower ids) most falls of connectivity
-began with the cut-off subtree's root anchored to a router that was itself retreating
+stops. In a traced office run (seed 5, c = 2, both forces from lower ids) 28 % of the cut-off
+router-seconds began so: the cut subtree's root anchored to a router that was retreating
 (docs/results.md, session 11).
 
 Why it gives a connected network: if every robot is anchored then robot k has a link to some
