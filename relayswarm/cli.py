@@ -814,7 +814,13 @@ def _run_suite(
 ) -> None:
     """`relayswarm experiment SUITE`: check, run with a progress line per run, print the table."""
     from common import scenario as scen
-    from relayswarm.experiment import SUITES, run_experiment, select, with_overrides
+    from relayswarm.experiment import (
+        SUITES,
+        planned_runs,
+        run_experiment,
+        select,
+        with_overrides,
+    )
 
     extra = {**(sets or {}), **({} if pf_kernel is None else {"controller.pf_kernel": pf_kernel})}
     suite_conditions = with_overrides(SUITES[suite], extra)
@@ -831,7 +837,7 @@ def _run_suite(
     label = "experiment" if suite == "paper" else f"experiment-{suite}"
     out_dir = out or _default_out(label, runs)
     jobs = jobs or (os.cpu_count() or 1)
-    total, start = runs * len(conditions), time.monotonic()
+    total, start = planned_runs(conditions, runs), time.monotonic()
 
     def wall() -> str:  # what the suite cost, printed at its end even when runs failed
         return f"{label}: {total} runs, {jobs} jobs, wall time {time.monotonic() - start:,.1f} s"

@@ -545,6 +545,11 @@ def _seeds(cond: Condition, runs: int) -> tuple[int, ...]:
     return tuple(range(1, runs + 1)) if cond.seeds is None else cond.seeds[:runs]
 
 
+def planned_runs(conditions: Iterable[Condition], runs: int) -> int:
+    """How many runs ``--runs runs`` asks of these conditions (some have fewer seeds)."""
+    return sum(len(_seeds(c, runs)) for c in conditions)
+
+
 def run_experiment(
     runs: int,
     jobs: int,

@@ -221,6 +221,17 @@ def test_connectivity_suite_generated_floor_and_central_failure(tmp_path: Path) 
     assert {"office paper kind", "office tether kind", "office anchored kind"} <= set(names)
 
 
+def test_the_progress_count_is_the_runs_planned_not_runs_times_conditions() -> None:
+    """`[k/N]`: conditions with their own seeds run at most that many, whatever --runs says."""
+    from relayswarm.experiment import planned_runs, select
+
+    office, generated = select(SUITES["connectivity"], ["office anchored kind", "generated anc"])
+    assert planned_runs([office], 20) == 10  # ten office seeds
+    assert planned_runs([office, generated], 20) == 30  # and the twenty evaluation floors
+    assert planned_runs([office, generated], 3) == 6
+    assert planned_runs(SUITES["paper"], 2) == 2 * len(SUITES["paper"])
+
+
 def test_pf_kernel_reaches_every_run_of_a_suite() -> None:
     """`experiment --pf-kernel numba`: each run's options carry it, and its --resume key."""
     from relayswarm.experiment import run_options, with_overrides
