@@ -814,13 +814,7 @@ def _run_suite(
 ) -> None:
     """`relayswarm experiment SUITE`: check, run with a progress line per run, print the table."""
     from common import scenario as scen
-    from relayswarm.experiment import (
-        SUITES,
-        planned_runs,
-        run_experiment,
-        select,
-        with_overrides,
-    )
+    from relayswarm.experiment import SUITES, planned_runs, run_experiment, select, with_overrides
 
     extra = {**(sets or {}), **({} if pf_kernel is None else {"controller.pf_kernel": pf_kernel})}
     suite_conditions = with_overrides(SUITES[suite], extra)
