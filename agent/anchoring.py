@@ -28,7 +28,7 @@ cut off walks back at full speed. Why: a retreating router moves away from the r
 to it, and they, walking their own trails back at the same speed, never close the gap until it
 stops. In a traced office run (seed 5, c = 2, both forces from lower ids) 28 % of the cut-off
 router-seconds began so: the cut subtree's root anchored to a router that was retreating
-(docs/results.md, session 11).
+(docs/results.md, sessions 11-12).
 
 Why it gives a connected network: if every robot is anchored then robot k has a link to some
 j < k, j to some i < j, and so on down to 0: every robot has a path to the base, whatever the
@@ -61,8 +61,7 @@ Reads: ``Observation.rssi`` (smoothed by :mod:`agent.neighbours`, raw for the ma
 ``Observation.odometry``, its own robot id. Parameters: ``anchor_floor_dbm`` (the floor: the
 receiver's sensitivity) or else ``anchor_link_m`` (the floor as a free-space-equivalent
 distance), ``anchor_margin_sigmas``, ``anchor_margin_min_db``, ``anchor_hysteresis_db``,
-``anchor_redundancy``, ``anchor_links``, ``anchor_retreat_speed``,
-``anchor_release_s``,
+``anchor_redundancy``, ``anchor_links``, ``anchor_retreat_speed``, ``anchor_release_s``,
 ``anchor_reception_window_ticks``, ``anchor_disperse_from_lower`` and
 ``anchor_aggregate_to_lower`` (applied in :mod:`agent.behaviour_sets`), ``anchor_detour_s``
 (:mod:`agent.detour`).
