@@ -247,7 +247,8 @@ def test_a_robot_that_dies_on_its_own_is_recorded_as_a_failure(
     result = read_result(out)
     assert [f["robot_id"] for f in result["failures"]] == [k]
     f = result["failures"][0]
-    assert t_kill <= f["t"] <= t_kill + 15  # noticed within 15 simulated seconds
+    # noticed within 15 simulated seconds; result.json rounds t, the state stream does not
+    assert t_kill - 1e-6 <= f["t"] <= t_kill + 15
     assert f["cause"] == "crash" and f["detected_at_s"] == f["t"]
     # the world notices within the tick it is collecting: at most one tick after its last answer
     assert 0 <= f["detected_after_s"] <= result["dt_s"] + 1e-9
