@@ -721,6 +721,8 @@ SUITE_HELP = {
     "channels (issue 12); --radio puts every condition in one preset.",
     "connectivity": "Issue 13: paper, tether and anchored exploration on the office (10 seeds), "
     "the buildings (3), generated floors 101-120 and a central router killed mid-run.",
+    "tuning": "Issue 13's modes on generated floors 1-20, to tune on (connectivity judges on "
+    "floors 101-120).",
 }
 
 
@@ -889,6 +891,7 @@ for _suite, _runs in (
     ("beyond", 3),
     ("radio", 10),
     ("connectivity", 20),
+    ("tuning", 20),
 ):
     _experiment_command(_suite, _runs)
 

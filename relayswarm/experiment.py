@@ -12,6 +12,9 @@ Suites (:data:`SUITES`):
   the office with BS2 and its default (pf) settings.
 - ``buildings``: 20 robots with BS2 on the other shipped floor plans, office settings.
 - ``beyond``: the office and the buildings, the paper's exploration vs ``tether``.
+- ``radio`` (issue 12) and ``connectivity`` (issue 13): see their conditions below.
+- ``tuning``: the connectivity suite's modes on generated floors 1-20, the floors a rule may be
+  tuned on; ``connectivity`` judges it on floors 101-120, which tuning never looks at.
 
 Each condition runs for K seeds, J at a time, in-process by default (the same agent code;
 lockstep makes it equal to zenoh) or as real `relayswarm run` processes with
@@ -207,7 +210,8 @@ ANCHORED = {"controller.exploration": "anchored"}
 CONNECTIVITY_MODES = (("paper", {}), ("tether", TETHER), ("anchored", ANCHORED))
 CONNECTIVITY_PREFIX = "connectivity: "
 RADIO_PRESETS = ("kind", "measured-office")
-GENERATED_EVAL_SEEDS = tuple(range(101, 121))  # never looked at while tuning (seeds 1-20 were)
+GENERATED_EVAL_SEEDS = tuple(range(101, 121))  # never looked at while tuning
+GENERATED_TUNING_SEEDS = tuple(range(1, 21))  # the floors a rule may be tuned on
 FAIL_AT = "central@mid"
 RECONNECT_WITHIN_S = 300.0
 
@@ -260,6 +264,17 @@ def _connectivity() -> tuple[Condition, ...]:
 
 
 CONNECTIVITY = _connectivity()
+TUNING = tuple(
+    Condition(
+        f"tuning {label} kind",
+        "office",
+        over,
+        groups=("tuning: generated floors 1-20 (one run each), kind",),
+        seeds=GENERATED_TUNING_SEEDS,
+        generated=True,
+    )
+    for label, over in CONNECTIVITY_MODES
+)
 
 SUITES: dict[str, tuple[Condition, ...]] = {
     "paper": CONDITIONS,
@@ -268,6 +283,7 @@ SUITES: dict[str, tuple[Condition, ...]] = {
     "beyond": BEYOND,
     "radio": RADIO_SUITE,
     "connectivity": CONNECTIVITY,
+    "tuning": TUNING,
 }
 
 

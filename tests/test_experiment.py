@@ -232,6 +232,22 @@ def test_the_progress_count_is_the_runs_planned_not_runs_times_conditions() -> N
     assert planned_runs(SUITES["paper"], 2) == 2 * len(SUITES["paper"])
 
 
+def test_tuning_floors_are_never_the_evaluation_floors() -> None:
+    """`experiment tuning` runs the connectivity modes on floors 1-20; 101-120 stay unseen."""
+    from relayswarm.experiment import planned_runs
+
+    tuning = SUITES["tuning"]
+    evaluation = [c for c in SUITES["connectivity"] if c.generated]
+    assert [c.name for c in tuning] == ["tuning paper kind", "tuning tether kind",
+                                        "tuning anchored kind"]  # fmt: skip
+    assert all(c.generated and c.seeds == tuple(range(1, 21)) for c in tuning)
+    assert [c.overrides for c in tuning] == [c.overrides for c in evaluation]
+    assert not {s for c in tuning for s in c.seeds or ()} & {
+        s for c in evaluation for s in c.seeds or ()
+    }
+    assert planned_runs(tuning, 6) == 18
+
+
 def test_pf_kernel_reaches_every_run_of_a_suite() -> None:
     """`experiment --pf-kernel numba`: each run's options carry it, and its --resume key."""
     from relayswarm.experiment import run_options, with_overrides
