@@ -10,7 +10,8 @@ give the same commands, in any process, on any transport. One step:
    neighbours only when ``bearing_max_neighbours`` = K is set (:func:`agent.neighbours.attended`);
 4. judge the previous command with this odometry and update acquiescence
    (:mod:`agent.acquiescence`) and, in ``tether`` mode, the tether (:mod:`agent.tether`), in
-   ``anchored`` mode the id-ordered anchors (:mod:`agent.anchoring`);
+   ``anchored`` mode the id-ordered anchors (:mod:`agent.anchoring`) and, with
+   ``anchor_leaf_explore``, a leaf at rest counts as blocked (:mod:`agent.leaf`);
 5. pick the behaviour set and let its highest-priority active behaviour command
    (:mod:`agent.behaviour_sets`);
 6. turn that output into (v, omega) (:mod:`agent.motion`).
@@ -26,6 +27,7 @@ from agent.bearing import make_estimator
 from agent.behaviour_sets import BS1, BS2, BehaviourSets, Inputs, choose_set
 from agent.behaviours import STOP
 from agent.behaviours.random_walk import wrap
+from agent.leaf import is_leaf
 from agent.motion import to_velocity
 from agent.neighbours import NeighbourTable, attended, ranked
 from agent.release import release_time
@@ -58,6 +60,8 @@ class Controller:
         self._s_a = config.thresholds_dbm()[0]
         anchored = config.exploration == "anchored"
         self._release_at = release_time(robot_id, config.anchor_release_s) if anchored else 0.0
+        leaves = isinstance(self._tether, Anchoring) and config.anchor_leaf_explore
+        self._leaf_floor = self._tether.floor_dbm if leaves else None  # agent/leaf.py
         self._heading = 0.0
         self._set = BS1
         self._behaviour = STOP
@@ -141,6 +145,13 @@ class Controller:
             attempt = Attempt.INTERRUPTED
         elif decision.positioning:
             attempt = Attempt.DRIVE if velocity.linear > 0.0 else Attempt.TURN
+        elif (
+            self._leaf_floor is not None
+            and chosen == BS1
+            and tether.homing is None
+            and is_leaf(self.robot_id, smoothed, self._leaf_floor)
+        ):
+            attempt = Attempt.INTERRUPTED  # a leaf at rest: as if blocked (agent/leaf.py)
         else:
             attempt = Attempt.NONE
         acq.record(attempt, velocity.linear)

@@ -309,6 +309,12 @@ class ControllerConfig(_Frozen):
         description="anchored: aggregation (eq. 2) pulls a robot towards lower ids only, so a "
         "robot is never drawn back by those that follow it (agent/behaviour_sets.py)",
     )
+    anchor_leaf_explore: bool = Field(
+        False,
+        description="anchored: a robot at rest that hears no higher id at or above the link "
+        "floor (nobody's anchor) builds acquiescence as if blocked, so the network's leaves "
+        "keep exploring (agent/leaf.py)",
+    )
     anchor_detour_s: float = Field(
         0.0,
         ge=0,

@@ -357,3 +357,49 @@ def test_aggregation_to_lower_ids_only_is_not_drawn_by_a_far_follower() -> None:
     # the option is the anchored mode's: the paper's mode keeps eq. 2 over everyone
     paper_mode = cfg.model_copy(update={"exploration": "paper"})
     assert behaviour(paper_mode, 5, {2: anchor, 9: far}) == "aggregation"
+
+
+# ------------------------------------------------------------------ leaves explore
+
+
+def _first_bs2_tick(
+    cfg: ControllerConfig, heard: dict[int, float], ticks: int = 400
+) -> tuple[int | None, int | None]:
+    """Robot 3 at rest (its one lower id between S_d and S_a): (first tick anchored, BS2)."""
+    ctl = Controller(cfg, robot_id=3, seed=2, dt=DT)
+    rays = (2.0,) * 16
+    anchored = None
+    for tick in range(ticks):
+        ctl.step(Observation(tick, tick * DT, STILL, rays, 2.0, False, heard))
+        if anchored is None and ctl.exploration.homing is None:
+            anchored = tick
+        if ctl.behaviour_set == "BS2":
+            return anchored, tick
+        assert ctl.behaviour_set == "BS1"
+    return anchored, None
+
+
+def test_a_leaf_at_rest_explores_after_the_acquiescence_threshold() -> None:
+    from agent.leaf import is_leaf
+
+    s_a, s_d, _ = CFG.thresholds_dbm()
+    rest = (s_a + s_d) / 2.0  # the paper's spacing: neither force wants to move it
+    # a steady link keeps the thinnest margin: the robot ends any retreat and stays anchored
+    assert rest >= FLOOR + CFG.anchor_margin_min_db + CFG.anchor_hysteresis_db
+    # both forces from lower ids: robot 4, far, does not draw robot 3 (it is at rest)
+    lower = {"anchor_disperse_from_lower": True, "anchor_aggregate_to_lower": True}
+    cfg = CFG.model_copy(update=lower | {"anchor_release_s": 0.0, "anchor_leaf_explore": True})
+    threshold_ticks = round(cfg.acquiescence_threshold / DT)
+    # nobody above it can hold it as an anchor: blocked in all but name, it explores
+    assert is_leaf(3, {1: rest, 4: FLOOR - 0.5}, FLOOR)
+    anchored, bs2 = _first_bs2_tick(cfg, {1: rest, 4: FLOOR - 0.5})
+    assert anchored is not None and bs2 is not None
+    assert anchored + threshold_ticks <= bs2 <= anchored + threshold_ticks + 2
+    # robot 4 hears it at the floor and may be anchored to it: robot 3 stays put
+    assert not is_leaf(3, {1: rest, 4: FLOOR}, FLOOR)
+    assert _first_bs2_tick(cfg, {1: rest, 4: FLOOR})[1] is None
+    # the option off (the default) or outside the anchored mode: the paper's motivation
+    off = cfg.model_copy(update={"anchor_leaf_explore": False})
+    assert _first_bs2_tick(off, {1: rest})[1] is None
+    paper = cfg.model_copy(update={"exploration": "paper"})
+    assert _first_bs2_tick(paper, {1: rest})[1] is None
