@@ -64,7 +64,8 @@ distance), ``anchor_margin_sigmas``, ``anchor_margin_min_db``, ``anchor_hysteres
 ``anchor_redundancy``, ``anchor_links``, ``anchor_retreat_speed``, ``anchor_release_s``,
 ``anchor_reception_window_ticks``, ``anchor_disperse_from_lower`` and
 ``anchor_aggregate_to_lower`` (applied in :mod:`agent.behaviour_sets`), ``anchor_detour_s``
-(:mod:`agent.detour`).
+(:mod:`agent.detour`), ``anchor_leaf_explore`` and ``anchor_bs2_leaves_only``
+(:mod:`agent.leaf`).
 """
 
 from __future__ import annotations
@@ -76,6 +77,7 @@ from enum import Enum
 from agent.behaviours import Neighbour, Vector
 from agent.behaviours.homing import Trail
 from agent.detour import Detour
+from agent.leaf import is_leaf
 from agent.link_margin import LinkMargins
 from agent.reception import Reception
 from common.radio import NominalRadio
@@ -107,6 +109,8 @@ class Anchoring:
         self._hysteresis = config.anchor_hysteresis_db
         self._redundancy = config.anchor_redundancy
         self._slow = config.anchor_retreat_speed
+        self._leaves_only = config.anchor_bs2_leaves_only
+        self.leaf = True  # no higher id heard at the floor (agent/leaf.py)
         # anchors this robot keeps: robot k has only k lower ids (the base among them)
         self._need = min(robot_id, config.anchor_links)
         self.margins = LinkMargins(config)
@@ -135,6 +139,7 @@ class Anchoring:
         self.reception.hear(raw)
         k, level = self.robot_id, self.reception.level
         self._lower = {n: level(n, s) for n, s in smoothed.items() if n < k}
+        self.leaf = is_leaf(k, smoothed, self.floor_dbm)
         floor, margin = self.floor_dbm, self.margins.margin
         self.anchors = tuple(sorted(n for n, s in self._lower.items() if s >= floor + margin(n)))
         need = self._need
@@ -155,8 +160,13 @@ class Anchoring:
         """Nothing to hold on to beyond the anchors, which are re-judged every tick."""
 
     def may_explore(self) -> bool:
-        """BS2 may start: not retreating, with enough anchors for a spare path."""
-        return not self.enabled or (self.homing is None and len(self.anchors) >= self._redundancy)
+        """BS2 may start: not retreating, with enough anchors for a spare path (and a leaf,
+        with ``anchor_bs2_leaves_only``: nobody may be anchored to it, agent/leaf.py)."""
+        if not self.enabled:
+            return True
+        if self._leaves_only and not self.leaf:
+            return False
+        return self.homing is None and len(self.anchors) >= self._redundancy
 
     def direction(self, neighbours: Sequence[Neighbour] = ()) -> Vector | None:
         """Where retreating steers this tick (robot frame), or None when not retreating.

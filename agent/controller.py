@@ -27,7 +27,6 @@ from agent.bearing import make_estimator
 from agent.behaviour_sets import BS1, BS2, BehaviourSets, Inputs, choose_set
 from agent.behaviours import STOP
 from agent.behaviours.random_walk import wrap
-from agent.leaf import is_leaf
 from agent.motion import to_velocity
 from agent.neighbours import NeighbourTable, attended, ranked
 from agent.release import release_time
@@ -60,8 +59,10 @@ class Controller:
         self._s_a = config.thresholds_dbm()[0]
         anchored = config.exploration == "anchored"
         self._release_at = release_time(robot_id, config.anchor_release_s) if anchored else 0.0
-        leaves = isinstance(self._tether, Anchoring) and config.anchor_leaf_explore
-        self._leaf_floor = self._tether.floor_dbm if leaves else None  # agent/leaf.py
+        # with anchor_leaf_explore, the anchoring whose leaf verdict counts (agent/leaf.py)
+        mode = self._tether
+        leaves = config.anchor_leaf_explore
+        self._leaves = mode if isinstance(mode, Anchoring) and leaves else None
         self._heading = 0.0
         self._set = BS1
         self._behaviour = STOP
@@ -146,10 +147,10 @@ class Controller:
         elif decision.positioning:
             attempt = Attempt.DRIVE if velocity.linear > 0.0 else Attempt.TURN
         elif (
-            self._leaf_floor is not None
+            self._leaves is not None
             and chosen == BS1
-            and tether.homing is None
-            and is_leaf(self.robot_id, smoothed, self._leaf_floor)
+            and self._leaves.homing is None
+            and self._leaves.leaf
         ):
             attempt = Attempt.INTERRUPTED  # a leaf at rest: as if blocked (agent/leaf.py)
         else:

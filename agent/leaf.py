@@ -15,6 +15,11 @@ router in the rooms by the base, none down the corridor: docs/results.md, sessio
 leaves, the robots at the edge of the network and the last released, are the ones that may
 probe further at no risk to anyone else.
 
+Only leaves explore (``anchor_bs2_leaves_only``, :meth:`agent.anchoring.Anchoring.may_explore`):
+a robot that some higher id hears at the floor may not start BS2 at all. A BS2 episode is 40 s
+of wall-following (the paper's threshold / decay), time enough to take a router out of reach of
+those anchored to it; only a retreat (its own anchors weakening) moves it far then.
+
 Reads: the smoothed RSSI by neighbour id, its own robot id, the anchor floor.
 """
 

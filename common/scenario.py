@@ -315,6 +315,11 @@ class ControllerConfig(_Frozen):
         "floor (nobody's anchor) builds acquiescence as if blocked, so the network's leaves "
         "keep exploring (agent/leaf.py)",
     )
+    anchor_bs2_leaves_only: bool = Field(
+        False,
+        description="anchored: only a leaf (no higher id heard at the link floor) may start "
+        "BS2, so nobody's anchor wanders off (agent/leaf.py)",
+    )
     anchor_detour_s: float = Field(
         0.0,
         ge=0,

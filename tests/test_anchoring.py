@@ -403,3 +403,19 @@ def test_a_leaf_at_rest_explores_after_the_acquiescence_threshold() -> None:
     assert _first_bs2_tick(off, {1: rest})[1] is None
     paper = cfg.model_copy(update={"exploration": "paper"})
     assert _first_bs2_tick(paper, {1: rest})[1] is None
+
+
+def test_only_leaves_may_start_bs2_with_the_option() -> None:
+    strong = FLOOR + 15.0
+    for leaves_only, followed, may in (
+        (True, True, False),
+        (True, False, True),
+        (False, True, True),
+    ):
+        cfg = CFG.model_copy(update={"anchor_bs2_leaves_only": leaves_only})
+        a = Anchoring(cfg, robot_id=3, dt=DT)
+        heard = {1: strong, 4: FLOOR if followed else FLOOR - 0.5}  # robot 4 at the floor, or not
+        feed(a, heard, ticks=HEARD)
+        assert a.homing is None and a.anchors == (1,)
+        assert a.leaf is not followed
+        assert a.may_explore() is may, (leaves_only, followed)
