@@ -22,13 +22,6 @@ failure cuts anyone off (biconnected towards the base, by the same induction).
   the trail is walked back and a lower-id neighbour is heard at all, it steers at the strongest
   one's estimated bearing.
 
-Exploration within the spacing (``anchor_bs2_within_s_a``): a BS2 episode ends, with no
-retreat, once the robot's anchor level (the weakest of the anchors it needs) falls below S_a,
-where BS1's aggregation would pull it back, or below where the episode began less the
-hysteresis, for a robot that entered BS2 already beyond S_a (blocked while aggregating). So
-wall-following probes along the rim of the network instead of to the edge of range, where
-each probe of the paper's BS2 ends in a retreat.
-
 A slow retreat (``anchor_retreat_speed`` = f < 1). A robot that is still linked (some lower-id
 level at or above the floor, only short of the margin) walks back at f of its top speed; one
 cut off walks back at full speed. Why: a retreating router moves away from the routers anchored
@@ -70,8 +63,7 @@ receiver's sensitivity) or else ``anchor_link_m`` (the floor as a free-space-equ
 distance), ``anchor_margin_sigmas``, ``anchor_margin_min_db``, ``anchor_hysteresis_db``,
 ``anchor_redundancy``, ``anchor_links``, ``anchor_retreat_speed``, ``anchor_release_s``,
 ``anchor_reception_window_ticks``, ``anchor_disperse_from_lower`` and
-``anchor_aggregate_to_lower`` (applied in :mod:`agent.behaviour_sets`), ``anchor_bs2_within_s_a``,
-``anchor_detour_s``
+``anchor_aggregate_to_lower`` (applied in :mod:`agent.behaviour_sets`), ``anchor_detour_s``
 (:mod:`agent.detour`), ``anchor_leaf_explore`` and ``anchor_bs2_leaves_only``
 (:mod:`agent.leaf`).
 """
@@ -118,9 +110,6 @@ class Anchoring:
         self._redundancy = config.anchor_redundancy
         self._slow = config.anchor_retreat_speed
         self._leaves_only = config.anchor_bs2_leaves_only
-        # anchor_bs2_within_s_a: BS2 ends below S_a, or below where the episode began
-        self._s_a = config.thresholds_dbm()[0] if config.anchor_bs2_within_s_a else None
-        self._bs2_floor = -math.inf
         self.leaf = True  # no higher id heard at the floor (agent/leaf.py)
         # anchors this robot keeps: robot k has only k lower ids (the base among them)
         self._need = min(robot_id, config.anchor_links)
@@ -160,14 +149,7 @@ class Anchoring:
                 self.homing = None
         elif len(self.anchors) < need:
             self.homing = Retreat.WEAK if self._lower else Retreat.LOST
-        if in_bs2 and self._s_a is not None and self._held() < self._bs2_floor:
-            return True  # as far as this episode may go: BS1's forces take over
         return in_bs2 and self.homing is not None
-
-    def _held(self) -> float:
-        """The level of the weakest of the anchors this robot needs (its need-th best)."""
-        levels = sorted(self._lower.values(), reverse=True)
-        return levels[self._need - 1] if len(levels) >= self._need else -math.inf
 
     def linked(self) -> bool:
         """Some lower-id neighbour is still at or above the link floor (margin aside)."""
@@ -175,10 +157,7 @@ class Anchoring:
         return any(s >= floor for s in self._lower.values())
 
     def start_episode(self, smoothed: Mapping[int, float]) -> None:
-        """With ``anchor_bs2_within_s_a``: the level below which this episode ends."""
-        if self._s_a is not None:
-            held = self._held()
-            self._bs2_floor = self._s_a if held >= self._s_a else held - self._hysteresis
+        """Nothing to hold on to beyond the anchors, which are re-judged every tick."""
 
     def may_explore(self) -> bool:
         """BS2 may start: not retreating, with enough anchors for a spare path (and a leaf,

@@ -320,12 +320,6 @@ class ControllerConfig(_Frozen):
         description="anchored: only a leaf (no higher id heard at the link floor) may start "
         "BS2, so nobody's anchor wanders off (agent/leaf.py)",
     )
-    anchor_bs2_within_s_a: bool = Field(
-        False,
-        description="anchored: a BS2 episode ends, with no retreat, once the anchor level falls "
-        "below S_a (or below its start, less the hysteresis), so exploration stays within the "
-        "network's spacing (agent/anchoring.py)",
-    )
     anchor_detour_s: float = Field(
         0.0,
         ge=0,

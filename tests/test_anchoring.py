@@ -419,27 +419,3 @@ def test_only_leaves_may_start_bs2_with_the_option() -> None:
         assert a.homing is None and a.anchors == (1,)
         assert a.leaf is not followed
         assert a.may_explore() is may, (leaves_only, followed)
-
-
-def test_bs2_within_s_a_ends_the_episode_where_aggregation_would_pull_back() -> None:
-    s_a, s_d, _ = CFG.thresholds_dbm()
-    rest = (s_a + s_d) / 2.0
-    on = CFG.model_copy(update={"anchor_bs2_within_s_a": True})
-
-    def episode(cfg: ControllerConfig, start: float, then: float) -> tuple[bool, Retreat | None]:
-        a = Anchoring(cfg, robot_id=3, dt=DT)
-        feed(a, {1: rest}, ticks=HEARD)  # anchored at the paper's spacing ...
-        feed(a, {1: start}, ticks=10)  # ... then where the episode begins
-        assert a.homing is None
-        a.start_episode({1: start})
-        return feed(a, {1: then}, in_bs2=True), a.homing
-
-    # from rest, beyond S_a (still well above floor + margin): the episode ends, no retreat
-    assert s_a - 0.3 > FLOOR + CFG.anchor_margin_min_db
-    assert episode(on, rest, s_a - 0.3) == (True, None)
-    assert episode(on, rest, s_a + 0.1) == (False, None)  # within the spacing: it goes on
-    assert episode(CFG, rest, s_a - 0.3) == (False, None)  # the option off: to the margin
-    # a robot that began already beyond S_a (blocked while aggregating) may go on down to
-    # where it began, less the hysteresis
-    start = s_a - 0.3
-    assert episode(on, start, start - 0.5 * CFG.anchor_hysteresis_db) == (False, None)
