@@ -216,6 +216,11 @@ FAIL_AT = "central@mid"
 RECONNECT_WITHIN_S = 300.0
 
 
+def _generated(name: str, over: dict[str, Any], group: str, seeds: tuple[int, ...]) -> Condition:
+    """One run on each generated floor `maps generate --seed SEED` (style by seed)."""
+    return Condition(name, "office", over, groups=(group,), seeds=seeds, generated=True)
+
+
 def _connectivity() -> tuple[Condition, ...]:
     """Issue 13: the paper's exploration, the tether and anchoring, where connectivity breaks."""
     out = []
@@ -241,13 +246,11 @@ def _connectivity() -> tuple[Condition, ...]:
             ]
     for label, over in CONNECTIVITY_MODES:
         out.append(
-            Condition(
+            _generated(
                 f"generated {label} kind",
-                "office",
                 over,
-                groups=(f"{CONNECTIVITY_PREFIX}generated floors 101-120 (one run each), kind",),
-                seeds=GENERATED_EVAL_SEEDS,
-                generated=True,
+                f"{CONNECTIVITY_PREFIX}generated floors 101-120 (one run each), kind",
+                GENERATED_EVAL_SEEDS,
             )
         )
         out.append(
@@ -265,13 +268,11 @@ def _connectivity() -> tuple[Condition, ...]:
 
 CONNECTIVITY = _connectivity()
 TUNING = tuple(
-    Condition(
+    _generated(
         f"tuning {label} kind",
-        "office",
         over,
-        groups=("tuning: generated floors 1-20 (one run each), kind",),
-        seeds=GENERATED_TUNING_SEEDS,
-        generated=True,
+        "tuning: generated floors 1-20 (one run each), kind",
+        GENERATED_TUNING_SEEDS,
     )
     for label, over in CONNECTIVITY_MODES
 )
