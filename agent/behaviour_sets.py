@@ -12,7 +12,8 @@ Set selection (cross-inhibition; exactly one set runs each tick), :func:`choose_
 Inside a set one behaviour wins by fixed priority (section 3.2):
 BS0: collision-avoidance > random-walk (always triggered: the robot wanders);
 BS1: collision-avoidance > random-walk (a neighbour above S_rw) > aggregation (eq. 2) >
-dispersion (eq. 1) > stop (the robot rests by choice);
+dispersion (eq. 1) > stop (the robot rests by choice; with ``rest_hysteresis_db``,
+:mod:`agent.settling`, a robot at rest judges the forces against a band widened by that much);
 with ``exploration = "tether"`` (beyond the paper, :mod:`agent.tether`), homing ranks right
 after collision-avoidance in BS0 and BS1 while the tether says so (in the anchored mode, with
 ``anchor_detour_s``, a blocked retreat's detour, wall-following, takes homing's place);
@@ -59,6 +60,7 @@ from agent.behaviours.dispersion import dispersion
 from agent.behaviours.random_walk import RandomWalk
 from agent.behaviours.wall_following import WallFollower
 from agent.neighbours import Ranked
+from agent.settling import Settling
 from common.scenario import ControllerConfig
 
 BS0 = "BS0"
@@ -122,6 +124,7 @@ class BehaviourSets:
         self._disperse_below = robot_id if anchored and config.anchor_disperse_from_lower else None
         self._aggregate_below = robot_id if anchored and config.anchor_aggregate_to_lower else None
         self.s_a, self.s_d, self.s_rw = config.thresholds_dbm()
+        self.settling = Settling(self.s_a, self.s_d, config.rest_hysteresis_db)
         self.random_walk = RandomWalk(config.random_walk_duration_s, rng)
         self.wall_follower = WallFollower(config, rng, dt)
         self._avoiding = False
@@ -133,6 +136,7 @@ class BehaviourSets:
         A walk begun in BS0 is not carried into BS1: a robot that hears a neighbour again
         should act on it at once, not finish wandering.
         """
+        self.settling.resting = False
         if behaviour_set == BS2:
             self.wall_follower.start(inputs.proximity, inputs.proximity_max_m)
         elif behaviour_set == BS1:
@@ -192,16 +196,19 @@ class BehaviourSets:
             # the forces can matter only here (they rank below homing and random-walk), and
             # they are pure: dispersion is computed only when aggregation is inactive
             c, rule, sat = cfg.c, cfg.closest_rule, cfg.force_saturation_db
+            s_a, s_d = self.settling.thresholds()
             towards = _below(neighbours, self._aggregate_below)
-            name, force = AGGREGATION, aggregation(towards, self.s_a, cfg.m_a, c, rule, sat)
+            name, force = AGGREGATION, aggregation(towards, s_a, cfg.m_a, c, rule, sat)
             if force is None:
                 away = _below(neighbours, self._disperse_below)
-                name, force = DISPERSION, dispersion(away, self.s_d, cfg.m_d, c, rule, sat)
+                name, force = DISPERSION, dispersion(away, s_d, cfg.m_d, c, rule, sat)
+            self.settling.resting = force is None
             if ca is not None:
                 return Decision(COLLISION_AVOIDANCE, ca, interrupted=force is not None)
             if force is not None:  # Decision(name, force, positioning=True), built in C
                 return _tuple_new(Decision, (name, force, True, False))
             return _RESTING
+        self.settling.resting = False
         if ca is not None:
             return Decision(COLLISION_AVOIDANCE, ca)
         if follow is not None:

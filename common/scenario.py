@@ -244,6 +244,13 @@ class ControllerConfig(_Frozen):
     wall_follow_detect_factor: float = Field(
         1.5, ge=1, le=10, description="wall-following sees the wall at this many avoid_distance_m"
     )
+    rest_hysteresis_db: float = Field(
+        0.0,
+        ge=0,
+        le=30,
+        description="a robot at rest in BS1 moves again only when a neighbour is this many dB "
+        "beyond S_d or S_a (agent/settling.py; 0: the paper, no dead band)",
+    )
     exploration: Literal["paper", "tether", "anchored"] = Field(
         "paper",
         description="BS2 as in the paper, or tethered: keep every link held at its start "

@@ -129,6 +129,35 @@ def test_bs1_commands_worked_by_hand() -> None:
     assert (cmd.linear, cmd.angular) == (0.0, 0.0)
 
 
+def test_rest_hysteresis_holds_a_resting_robot_until_the_band_is_left_by_that_much() -> None:
+    s_a, s_d, _ = ControllerConfig().thresholds_dbm()
+    inside = (s_a + s_d) / 2.0
+    # (reading after rest, hysteresis, what the robot does): a robot at rest moves again only
+    # when a neighbour leaves the S_a..S_d band by more than the hysteresis
+    for reading, hysteresis, expected in (
+        (s_d + 0.5, 0.0, "dispersion"),  # the paper: any step past S_d moves it
+        (s_d + 0.5, 1.0, "stop"),
+        (s_d + 1.1, 1.0, "dispersion"),
+        (s_a - 0.5, 1.0, "stop"),
+        (s_a - 1.1, 1.0, "aggregation"),
+    ):
+        ctl = Controller(_config(rest_hysteresis_db=hysteresis), 1, 1, DT)
+        ctl.step(_obs(0, {2: inside}))
+        assert ctl.behaviour == "stop"
+        ctl.step(_obs(1, {2: reading}))
+        assert ctl.behaviour == expected, (reading - s_d, hysteresis)
+    # once moving, it stops where the paper stops: just past S_d it keeps dispersing
+    ctl = Controller(_config(rest_hysteresis_db=1.0), 1, 1, DT)
+    for tick, reading, expected in (
+        (0, s_d + 1.5, "dispersion"),
+        (1, s_d + 0.5, "dispersion"),
+        (2, s_d - 0.1, "stop"),
+        (3, s_d + 0.5, "stop"),
+    ):
+        ctl.step(_obs(tick, {2: reading}))
+        assert ctl.behaviour == expected, tick
+
+
 # ----------------------------------------------------------------- acquiescence and BS2
 
 PUSHED_FORWARD = {2: -55.0}  # above S_d (and above S_a: a strong neighbour), straight behind
