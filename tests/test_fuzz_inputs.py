@@ -275,7 +275,11 @@ def test_garbage_on_a_live_world_is_counted_and_changes_nothing() -> None:
             kind, rid, payload = case
             if _acceptable(kind, rid, payload):
                 return
-            live.fuzzer.put(_key(kind, rid), payload)
+            # BLOCK: a put's default (DROP) may lose a message queued behind a 2 MB one on a
+            # busy machine, and the world cannot count what never reached it
+            live.fuzzer.put(
+                _key(kind, rid), payload, congestion_control=zenoh.CongestionControl.BLOCK
+            )
             sent["n"] += 1
             sent[kind] += 1
             sent["bad_key"] += not (isinstance(rid, int) and 1 <= rid <= ROBOTS)

@@ -61,6 +61,11 @@ PARTITION_S = 3.0
 REALTIME_FACTOR = 5.0  # sim seconds per wall second: 40 s of simulated deployment in 8 s
 LOCKSTEP_MAX_T = 15.0  # 75 ticks at dt = 0.2 s
 REALTIME_MAX_T = 40.0  # 200 ticks
+# The partition holds the bases still from t = 10 to about 25 s, so that run ends at 60 s: the
+# in-process run of this seed dips to 0.99 of its start coverage at t = 20 s and levels off at
+# 1.21-1.23 from t = 40 s. Ended at 40 s, the swarm was still on that climb, and on a loaded
+# machine 2 of 11 runs ended near its start (gains 0.95 in CI, 1.01 under 5 busy loops).
+PARTITION_MAX_T = 60.0  # 300 ticks
 
 # Follows `relayswarm/<run>/world/state` from the world's own host: one line per state,
 # "<monotonic wall s> <tick> <sim t> x1 y1 x2 y2 ..." (CLOCK_MONOTONIC is shared by every
@@ -353,7 +358,7 @@ def _scenario(tmp: Path, name: str, top: str = "", controller: str = "", robot: 
 
 
 def _realtime(tmp: Path) -> Path:
-    """Realtime, REALTIME_FACTOR x faster than the wall clock (40 simulated s in 8 s)."""
+    """Realtime, REALTIME_FACTOR x faster than the wall clock (40 simulated s in 8 s of wall)."""
     return _scenario(tmp, "realtime", f'mode = "realtime"\nrealtime_factor = {REALTIME_FACTOR}\n')
 
 
@@ -476,12 +481,12 @@ def test_lockstep_over_a_lossy_delayed_link_equals_inproc(net: Net) -> None:
 @pytest.mark.e2e
 def test_realtime_survives_a_short_partition(net: Net) -> None:
     outcome, window = net.run(
-        *("--scenario", str(_realtime(net.tmp)), "--max-time", str(REALTIME_MAX_T)),
+        *("--scenario", str(_realtime(net.tmp)), "--max-time", str(PARTITION_MAX_T)),
         partition_at=10.0,
     )
     assert window is not None
     r = outcome.result
-    assert r["ticks"] == round(REALTIME_MAX_T / r["dt_s"]) and r["failures"] == []
+    assert r["ticks"] == round(PARTITION_MAX_T / r["dt_s"]) and r["failures"] == []
     gain = _assert_deployed(r)
     # the world kept ticking through the partition (its own host was never cut off)
     advanced = outcome.state_at(window[1])[2] - outcome.state_at(window[0])[2]
