@@ -65,7 +65,7 @@ distance), ``anchor_margin_sigmas``, ``anchor_margin_min_db``, ``anchor_hysteres
 ``anchor_reception_window_ticks``, ``anchor_disperse_from_lower`` and
 ``anchor_aggregate_to_lower`` (applied in :mod:`agent.behaviour_sets`), ``anchor_detour_s``
 (:mod:`agent.detour`), ``anchor_leaf_explore`` and ``anchor_bs2_leaves_only``
-(:mod:`agent.leaf`).
+(:mod:`agent.leaf`), ``anchor_follow_newest`` (:mod:`agent.chain`).
 """
 
 from __future__ import annotations
@@ -82,6 +82,13 @@ from agent.link_margin import LinkMargins
 from agent.reception import Reception
 from common.radio import NominalRadio
 from common.scenario import ControllerConfig
+
+
+def link_floor_dbm(config: ControllerConfig) -> float:
+    """The link floor: ``anchor_floor_dbm``, or else the nominal level at ``anchor_link_m``."""
+    if config.anchor_floor_dbm is not None:
+        return config.anchor_floor_dbm
+    return NominalRadio(p0_dbm=config.p0_dbm).threshold(config.anchor_link_m)
 
 
 class Retreat(Enum):
@@ -101,11 +108,7 @@ class Anchoring:
     def __init__(self, config: ControllerConfig, robot_id: int, dt: float) -> None:
         self.enabled = config.exploration == "anchored"
         self.robot_id = robot_id
-        self.floor_dbm = (
-            NominalRadio(p0_dbm=config.p0_dbm).threshold(config.anchor_link_m)
-            if config.anchor_floor_dbm is None
-            else config.anchor_floor_dbm
-        )
+        self.floor_dbm = link_floor_dbm(config)
         self._hysteresis = config.anchor_hysteresis_db
         self._redundancy = config.anchor_redundancy
         self._slow = config.anchor_retreat_speed

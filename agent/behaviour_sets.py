@@ -20,7 +20,8 @@ after collision-avoidance in BS0 and BS1 while the tether says so (in the anchor
 BS2: collision-avoidance > wall-following.
 With ``anchor_disperse_from_lower`` (anchored mode), dispersion's eq. 1 sums over the lower ids
 only instead of every neighbour; with ``anchor_aggregate_to_lower``, aggregation's eq. 2 does
-(:mod:`agent.anchoring`).
+(:mod:`agent.anchoring`); with ``anchor_follow_newest`` as well, over the c highest of those ids
+heard at the link floor (:mod:`agent.chain`).
 
 Each decision also tells acquiescence whether BS1 was positioning the robot (aggregation or
 dispersion won) or was trying to and got overruled by collision-avoidance. Entering BS2
@@ -41,6 +42,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from agent.anchoring import link_floor_dbm
 from agent.behaviours import (
     AGGREGATION,
     COLLISION_AVOIDANCE,
@@ -59,6 +61,7 @@ from agent.behaviours.collision_avoidance import collision_avoidance
 from agent.behaviours.dispersion import dispersion
 from agent.behaviours.random_walk import RandomWalk
 from agent.behaviours.wall_following import WallFollower
+from agent.chain import newest_lower
 from agent.neighbours import Ranked
 from agent.settling import Settling
 from common.scenario import ControllerConfig
@@ -123,6 +126,10 @@ class BehaviourSets:
         # anchor_aggregate_to_lower); None: over everyone, as the paper
         self._disperse_below = robot_id if anchored and config.anchor_disperse_from_lower else None
         self._aggregate_below = robot_id if anchored and config.anchor_aggregate_to_lower else None
+        # and of those the c newest heard at the link floor (anchor_follow_newest, agent/chain.py)
+        self._newest_floor = (
+            link_floor_dbm(config) if anchored and config.anchor_follow_newest else None
+        )
         self.s_a, self.s_d, self.s_rw = config.thresholds_dbm()
         self.settling = Settling(self.s_a, self.s_d, config.rest_hysteresis_db)
         self.random_walk = RandomWalk(config.random_walk_duration_s, rng)
@@ -197,10 +204,10 @@ class BehaviourSets:
             # they are pure: dispersion is computed only when aggregation is inactive
             c, rule, sat = cfg.c, cfg.closest_rule, cfg.force_saturation_db
             s_a, s_d = self.settling.thresholds()
-            towards = _below(neighbours, self._aggregate_below)
+            towards = self._below(neighbours, self._aggregate_below)
             name, force = AGGREGATION, aggregation(towards, s_a, cfg.m_a, c, rule, sat)
             if force is None:
-                away = _below(neighbours, self._disperse_below)
+                away = self._below(neighbours, self._disperse_below)
                 name, force = DISPERSION, dispersion(away, s_d, cfg.m_d, c, rule, sat)
             self.settling.resting = force is None
             if ca is not None:
@@ -216,6 +223,12 @@ class BehaviourSets:
         if home is not None:
             return Decision(HOMING, home)
         return Decision(RANDOM_WALK, walk)
+
+    def _below(self, neighbours: Sequence[Neighbour], robot_id: int | None) -> Sequence[Neighbour]:
+        """A force's neighbours: all, the lower ids, or the c newest lower ids at the floor."""
+        if robot_id is not None and self._newest_floor is not None:
+            return newest_lower(neighbours, robot_id, self._cfg.c, self._newest_floor)
+        return _below(neighbours, robot_id)
 
     def _bs2(self, inputs: Inputs) -> Decision:
         follow = self.wall_follower.step(inputs.proximity, inputs.dtheta)

@@ -316,6 +316,12 @@ class ControllerConfig(_Frozen):
         description="anchored: aggregation (eq. 2) pulls a robot towards lower ids only, so a "
         "robot is never drawn back by those that follow it (agent/behaviour_sets.py)",
     )
+    anchor_follow_newest: bool = Field(
+        False,
+        description="anchored: the forces from lower ids sum over the c highest ids heard at the "
+        "link floor, not the c strongest, so a robot settles beyond those placed just before it "
+        "(agent/chain.py)",
+    )
     anchor_leaf_explore: bool = Field(
         False,
         description="anchored: a robot at rest that hears no higher id at or above the link "

@@ -419,3 +419,32 @@ def test_only_leaves_may_start_bs2_with_the_option() -> None:
         assert a.homing is None and a.anchors == (1,)
         assert a.leaf is not followed
         assert a.may_explore() is may, (leaves_only, followed)
+
+
+def test_following_the_newest_judges_the_forces_on_the_highest_lower_ids_at_the_floor() -> None:
+    s_a, s_d, s_rw = CFG.thresholds_dbm()
+    rest, near = (s_a + s_d) / 2.0, s_d + 4.0  # the paper's spacing; too close (below S_rw)
+    assert near < s_rw and rest >= FLOOR + CFG.anchor_margin_min_db + CFG.anchor_hysteresis_db
+    lower = {"anchor_disperse_from_lower": True, "anchor_aggregate_to_lower": True}
+    base = CFG.model_copy(update=lower | {"anchor_release_s": 0.0, "c": 2, "rssi_smoothing": 1.0})
+
+    def behaviour(follow: bool, heard: dict[int, float]) -> str:
+        """Robot 5's winning behaviour once its links are established (before any BS2)."""
+        ctl = Controller(base.model_copy(update={"anchor_follow_newest": follow}), 5, 2, DT)
+        rays = (2.0,) * 16
+        for tick in range(HEARD + 5):
+            ctl.step(Observation(tick, tick * DT, STILL, rays, 2.0, False, heard))
+        assert ctl.exploration.homing is None and ctl.behaviour_set == "BS1"
+        return ctl.behaviour
+
+    # robot 1, the strongest, is too close; robots 3 and 4, the newest, are at the spacing
+    crowd = {1: near, 3: rest, 4: rest}
+    assert behaviour(False, crowd) == "dispersion"  # the c strongest: away from robot 1
+    assert behaviour(True, crowd) == "stop"  # the c newest: 4 and 3, both at the spacing
+    # robot 4 below the floor is not heard as a link: the newest are 3 and 2
+    assert behaviour(True, {2: rest, 3: rest, 4: FLOOR - 0.5}) == "stop"
+    # robot 4 just above it is, and it is below S_a: drawn on towards the newest router
+    assert behaviour(True, {2: rest, 3: rest, 4: FLOOR + 0.5}) == "aggregation"
+    assert behaviour(False, {2: rest, 3: rest, 4: FLOOR + 0.5}) == "stop"  # 2 and 3 strongest
+    # higher ids never count, newest or not
+    assert behaviour(True, {3: rest, 4: rest, 6: near}) == "stop"

@@ -1,0 +1,33 @@
+"""Follow the newest (beyond the paper, ``anchored`` mode, ``anchor_follow_newest``).
+
+Rule. With forces from lower ids (``anchor_disperse_from_lower``, ``anchor_aggregate_to_lower``),
+eq. 1 and eq. 2 sum over the c HIGHEST-id lower neighbours heard at or above the link floor,
+instead of the c strongest lower ones. Robot k keeps S_d..S_a from k - 1 and k - 2 when it hears
+them, so each router settles beyond the two placed just before it: the network grows at its tip.
+
+Why: robots leave the spawn in id order (:mod:`agent.release`), so the newest routers are, in
+the main, the ones at the rim. With the c strongest, a robot settles against the first routers
+it meets, which are those by the base: in a traced office run (seed 5, S2 with the 2 dB dead
+band) 5.1 of 20 robots sat in the 12 m hall by the base over the second half, high ids among
+them, and the deepest router was at x = 50 m of 100 (docs/results.md, session 14). "The frontier
+of an id-ordered chain advances only through robots with higher ids than those at the rim"
+(session 13); this rule sends them there.
+
+Reads: the smoothed RSSI and bearings of the neighbours, its own id, the link floor.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from agent.behaviours import Neighbour
+from agent.neighbours import Ranked
+
+
+def newest_lower(
+    neighbours: Sequence[Neighbour], robot_id: int, c: int, floor_dbm: float
+) -> Ranked:
+    """The c highest ids below ``robot_id`` heard at or above the floor, strongest first."""
+    heard = [n for n in neighbours if n.id < robot_id and n.rssi >= floor_dbm]
+    newest = sorted(heard, key=lambda n: n.id, reverse=True)[:c]
+    return Ranked(sorted(newest, key=lambda n: (-n.rssi, n.id)))
