@@ -20,8 +20,8 @@ after collision-avoidance in BS0 and BS1 while the tether says so (in the anchor
 BS2: collision-avoidance > wall-following.
 With ``anchor_disperse_from_lower`` (anchored mode), dispersion's eq. 1 sums over the lower ids
 only instead of every neighbour; with ``anchor_aggregate_to_lower``, aggregation's eq. 2 does
-(:mod:`agent.anchoring`); with ``anchor_follow_newest`` as well, over the c highest of those ids
-heard at the link floor (:mod:`agent.chain`).
+(:mod:`agent.anchoring`); with ``anchor_follow_newest`` as well, eq. 2 pulls towards the highest
+of those ids heard at the link floor alone (:mod:`agent.chain`).
 
 Each decision also tells acquiescence whether BS1 was positioning the robot (aggregation or
 dispersion won) or was trying to and got overruled by collision-avoidance. Entering BS2
@@ -126,7 +126,8 @@ class BehaviourSets:
         # anchor_aggregate_to_lower); None: over everyone, as the paper
         self._disperse_below = robot_id if anchored and config.anchor_disperse_from_lower else None
         self._aggregate_below = robot_id if anchored and config.anchor_aggregate_to_lower else None
-        # and of those the c newest heard at the link floor (anchor_follow_newest, agent/chain.py)
+        # eq. 2 towards the newest of those heard at the link floor only (anchor_follow_newest,
+        # agent/chain.py)
         self._newest_floor = (
             link_floor_dbm(config) if anchored and config.anchor_follow_newest else None
         )
@@ -204,10 +205,10 @@ class BehaviourSets:
             # they are pure: dispersion is computed only when aggregation is inactive
             c, rule, sat = cfg.c, cfg.closest_rule, cfg.force_saturation_db
             s_a, s_d = self.settling.thresholds()
-            towards = self._below(neighbours, self._aggregate_below)
+            towards = self._towards(neighbours)
             name, force = AGGREGATION, aggregation(towards, s_a, cfg.m_a, c, rule, sat)
             if force is None:
-                away = self._below(neighbours, self._disperse_below)
+                away = _below(neighbours, self._disperse_below)
                 name, force = DISPERSION, dispersion(away, s_d, cfg.m_d, c, rule, sat)
             self.settling.resting = force is None
             if ca is not None:
@@ -224,11 +225,12 @@ class BehaviourSets:
             return Decision(HOMING, home)
         return Decision(RANDOM_WALK, walk)
 
-    def _below(self, neighbours: Sequence[Neighbour], robot_id: int | None) -> Sequence[Neighbour]:
-        """A force's neighbours: all, the lower ids, or the c newest lower ids at the floor."""
-        if robot_id is not None and self._newest_floor is not None:
-            return newest_lower(neighbours, robot_id, self._cfg.c, self._newest_floor)
-        return _below(neighbours, robot_id)
+    def _towards(self, neighbours: Sequence[Neighbour]) -> Sequence[Neighbour]:
+        """Aggregation's neighbours: all, the lower ids, or the newest lower id at the floor."""
+        below = self._aggregate_below
+        if below is not None and self._newest_floor is not None:
+            return newest_lower(neighbours, below, 1, self._newest_floor)
+        return _below(neighbours, below)
 
     def _bs2(self, inputs: Inputs) -> Decision:
         follow = self.wall_follower.step(inputs.proximity, inputs.dtheta)

@@ -1,9 +1,10 @@
 """Follow the newest (beyond the paper, ``anchored`` mode, ``anchor_follow_newest``).
 
 Rule. With forces from lower ids (``anchor_disperse_from_lower``, ``anchor_aggregate_to_lower``),
-eq. 1 and eq. 2 sum over the c HIGHEST-id lower neighbours heard at or above the link floor,
-instead of the c strongest lower ones. Robot k keeps S_d..S_a from k - 1 and k - 2 when it hears
-them, so each router settles beyond the two placed just before it: the network grows at its tip.
+aggregation (eq. 2) pulls only towards the NEWEST lower id heard at or above the link floor (the
+highest id below this robot's), while dispersion (eq. 1) still pushes away from the c strongest
+lower ids. Robot k is held within S_a of robot k - 1 and pushed beyond S_d of the routers
+placed before that, so it settles past k - 1: the network grows at its tip.
 
 Why: robots leave the spawn in id order (:mod:`agent.release`), so the newest routers are, in
 the main, the ones at the rim. With the c strongest, a robot settles against the first routers

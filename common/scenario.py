@@ -318,9 +318,9 @@ class ControllerConfig(_Frozen):
     )
     anchor_follow_newest: bool = Field(
         False,
-        description="anchored: the forces from lower ids sum over the c highest ids heard at the "
-        "link floor, not the c strongest, so a robot settles beyond those placed just before it "
-        "(agent/chain.py)",
+        description="anchored, with anchor_aggregate_to_lower: eq. 2 pulls towards the newest "
+        "lower id heard at the link floor alone, so a robot settles beyond the router placed "
+        "just before it (agent/chain.py)",
     )
     anchor_leaf_explore: bool = Field(
         False,

@@ -421,9 +421,10 @@ def test_only_leaves_may_start_bs2_with_the_option() -> None:
         assert a.may_explore() is may, (leaves_only, followed)
 
 
-def test_following_the_newest_judges_the_forces_on_the_highest_lower_ids_at_the_floor() -> None:
+def test_following_the_newest_aggregates_towards_the_highest_lower_id_at_the_floor() -> None:
     s_a, s_d, s_rw = CFG.thresholds_dbm()
     rest, near = (s_a + s_d) / 2.0, s_d + 4.0  # the paper's spacing; too close (below S_rw)
+    weak = FLOOR + 0.5  # heard as a link, far below S_a
     assert near < s_rw and rest >= FLOOR + CFG.anchor_margin_min_db + CFG.anchor_hysteresis_db
     lower = {"anchor_disperse_from_lower": True, "anchor_aggregate_to_lower": True}
     base = CFG.model_copy(update=lower | {"anchor_release_s": 0.0, "c": 2, "rssi_smoothing": 1.0})
@@ -437,14 +438,16 @@ def test_following_the_newest_judges_the_forces_on_the_highest_lower_ids_at_the_
         assert ctl.exploration.homing is None and ctl.behaviour_set == "BS1"
         return ctl.behaviour
 
-    # robot 1, the strongest, is too close; robots 3 and 4, the newest, are at the spacing
-    crowd = {1: near, 3: rest, 4: rest}
-    assert behaviour(False, crowd) == "dispersion"  # the c strongest: away from robot 1
-    assert behaviour(True, crowd) == "stop"  # the c newest: 4 and 3, both at the spacing
-    # robot 4 below the floor is not heard as a link: the newest are 3 and 2
+    # robot 4, the newest, is far: drawn on towards it (the c = 2 strongest, 2 and 3, are at
+    # the spacing, so S2 alone rests)
+    assert behaviour(True, {2: rest, 3: rest, 4: weak}) == "aggregation"
+    assert behaviour(False, {2: rest, 3: rest, 4: weak}) == "stop"
+    # robot 3, the newest, is at the spacing: an older far one does not pull (S2 alone: it does)
+    assert behaviour(True, {2: weak, 3: rest}) == "stop"
+    assert behaviour(False, {2: weak, 3: rest}) == "aggregation"
+    # robot 4 below the floor is not a link: the newest is 3, at the spacing
     assert behaviour(True, {2: rest, 3: rest, 4: FLOOR - 0.5}) == "stop"
-    # robot 4 just above it is, and it is below S_a: drawn on towards the newest router
-    assert behaviour(True, {2: rest, 3: rest, 4: FLOOR + 0.5}) == "aggregation"
-    assert behaviour(False, {2: rest, 3: rest, 4: FLOOR + 0.5}) == "stop"  # 2 and 3 strongest
-    # higher ids never count, newest or not
-    assert behaviour(True, {3: rest, 4: rest, 6: near}) == "stop"
+    # dispersion is S2's: away from the c strongest lower ids, the newest among them or not
+    assert behaviour(True, {1: near, 3: rest, 4: rest}) == "dispersion"
+    # higher ids never count
+    assert behaviour(True, {3: rest, 4: rest, 6: weak}) == "stop"
