@@ -14,6 +14,10 @@ them, and the deepest router was at x = 50 m of 100 (docs/results.md, session 14
 of an id-ordered chain advances only through robots with higher ids than those at the rim"
 (session 13); this rule sends them there.
 
+Tried first and replaced: both forces over the c = 2 newest lower ids. A robot coming from the
+base stopped as soon as both were within S_a, behind them, not past them (office seeds 1-2:
+96.8 % and 76.5 % connected coverage; docs/results.md, session 16).
+
 Reads: the smoothed RSSI and bearings of the neighbours, its own id, the link floor.
 """
 
