@@ -229,7 +229,7 @@ class BehaviourSets:
         """Aggregation's neighbours: all, the lower ids, or the newest lower id at the floor."""
         below = self._aggregate_below
         if below is not None and self._newest_floor is not None:
-            return newest_lower(neighbours, below, 1, self._newest_floor)
+            return newest_lower(neighbours, below, self._newest_floor)
         return _below(neighbours, below)
 
     def _bs2(self, inputs: Inputs) -> Decision:

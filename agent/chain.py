@@ -26,13 +26,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from agent.behaviours import Neighbour
-from agent.neighbours import Ranked
 
 
 def newest_lower(
-    neighbours: Sequence[Neighbour], robot_id: int, c: int, floor_dbm: float
-) -> Ranked:
-    """The c highest ids below ``robot_id`` heard at or above the floor, strongest first."""
+    neighbours: Sequence[Neighbour], robot_id: int, floor_dbm: float
+) -> list[Neighbour]:
+    """The highest id below ``robot_id`` heard at or above the floor, as a list of one (or none)."""
     heard = [n for n in neighbours if n.id < robot_id and n.rssi >= floor_dbm]
-    newest = sorted(heard, key=lambda n: n.id, reverse=True)[:c]
-    return Ranked(sorted(newest, key=lambda n: (-n.rssi, n.id)))
+    return [max(heard, key=lambda n: n.id)] if heard else []

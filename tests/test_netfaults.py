@@ -358,7 +358,7 @@ def _scenario(tmp: Path, name: str, top: str = "", controller: str = "", robot: 
 
 
 def _realtime(tmp: Path) -> Path:
-    """Realtime, REALTIME_FACTOR x faster than the wall clock (40 simulated s in 8 s of wall)."""
+    """Realtime, REALTIME_FACTOR x faster than the wall clock."""
     return _scenario(tmp, "realtime", f'mode = "realtime"\nrealtime_factor = {REALTIME_FACTOR}\n')
 
 
