@@ -83,3 +83,6 @@ def test_the_command_line_writes_its_table_and_names_a_bad_option(tmp_path: Path
         [*args[:2], "--map", "corridor", "--link", "strong"], capture_output=True, text=True
     )
     assert bad.returncode != 0 and "--link 'strong'" in bad.stderr
+    for wrong, named in ((["--map", "nosuch"], "'nosuch'"), (["--generated", "x"], "--generated")):
+        r = subprocess.run([*args[:2], *wrong], capture_output=True, text=True, timeout=300)
+        assert r.returncode != 0 and named in r.stderr and "Traceback" not in r.stderr

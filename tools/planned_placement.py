@@ -5,14 +5,15 @@ office, and the swarm's rules see only RSSI, odometry and proximity. This tool a
 question of someone who has the floor plan and the world's own mean channel: place N routers,
 one at a time, each where it adds the most uncovered disc area, subject to the anchored mode's
 invariant (its mean RSSI to some node already placed, the ground station included, is at
-least ``--link-dbm``). A greedy placement is not the optimum, so its coverage is a figure that
+least ``--link``). A greedy placement is not the optimum, so its coverage is a figure that
 *can* be reached with that link rule, not a bound on what can: if it falls short of a target,
 the target asks for links weaker than the rule keeps, or for a cleverer plan than greedy.
 
 The metric is the suite's: the union of range discs (``RadioConfig.mean_range_m``) clipped to
-the building's boundary, as a share of its area, on a ``--step`` grid. Routers stand on free
-cells at least a robot radius from every solid; the ground station's disc counts, as it does
-in a run.
+the building's boundary, as a share of its area, on a 1 m grid (``--metric signal``: the cells
+where the mean channel from a router reaches the receiver's sensitivity, as the suite's signal
+coverage). Routers stand on free cells at least 0.2 m (the robot's radius) from every solid; the
+ground station's coverage counts, as it does in a run.
 
     python tools/planned_placement.py --map office [--link sa|floor|DBM] [--robots 20]
     python tools/planned_placement.py --generated 101-120 --json out.json [--png DIR]
@@ -38,8 +39,9 @@ if str(ROOT) not in sys.path:  # run as `python tools/planned_placement.py` from
 
 from agent.anchoring import link_floor_dbm  # noqa: E402
 from common import scenario as scen  # noqa: E402
-from common.scenario import Scenario  # noqa: E402
+from common.scenario import Scenario, ScenarioError  # noqa: E402
 from worldserver import mapgen  # noqa: E402
+from worldserver.maperror import MapError  # noqa: E402
 from worldserver.maps import MapModel, load_map  # noqa: E402
 from worldserver.metrics import grid_points  # noqa: E402
 from worldserver.radio import Channel  # noqa: E402
@@ -141,8 +143,15 @@ def place(
 
 
 def _seeds(text: str) -> list[int]:
+    """``101-120`` or ``7``: the generated floors' seeds."""
     lo, _, hi = text.partition("-")
-    return list(range(int(lo), int(hi or lo) + 1))
+    try:
+        seeds = list(range(int(lo), int(hi or lo) + 1))
+    except ValueError:
+        seeds = []
+    if not seeds or seeds[0] < 0:
+        raise SystemExit(f"--generated {text!r}: give a seed or a range of seeds, e.g. 101-120")
+    return seeds
 
 
 def _link_level(spec: str, scenario: Scenario) -> float:
@@ -173,9 +182,14 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--png", type=Path, default=None, help="a directory for one map per floor")
     args = ap.parse_args()
-    base = scen.load(args.scenario).model_copy(update={"seed": args.seed})
-    if args.radio:
-        base = scen.with_radio(base, args.radio)
+    if args.robots < 1:
+        raise SystemExit(f"--robots {args.robots}: at least 1")
+    try:
+        base = scen.load(args.scenario).model_copy(update={"seed": args.seed})
+        if args.radio:
+            base = scen.with_radio(base, args.radio)
+    except ScenarioError as e:
+        raise SystemExit(f"planned_placement: {e}") from None
     links = args.link or ["floor", "sa"]
     floors: list[tuple[str, str]] = []
     tmp = Path(tempfile.mkdtemp(prefix="placement-"))
@@ -196,7 +210,12 @@ def main() -> None:
     print(f"{'floor':22} {'area m2':>8} " + " ".join(f"{s:>10}" for s in links))
     rows = []
     for label, ref in floors:
-        world_map = load_map(ref)
+        try:
+            world_map = load_map(ref)
+        except MapError as e:
+            raise SystemExit(f"planned_placement: --map {ref!r}: {e}") from None
+        if world_map.boundary is None:
+            raise SystemExit(f"planned_placement: --map {ref!r} has no boundary to cover")
         channel = World(base.model_copy(update={"map": ref}), world_map).channel
         row: dict[str, object] = {"name": label, "area_m2": world_map.area_m2}
         for spec, level in levels.items():
@@ -206,12 +225,8 @@ def main() -> None:
             row[spec] = plan.coverage[-1] if plan.coverage else 0.0
             row[f"{spec}_routers_used"] = plan.used
             if args.png is not None:
-                _draw(
-                    world_map,
-                    plan,
-                    base.radio.mean_range_m,
-                    args.png / f"{label.split()[0]}_{spec}.png",
-                )
+                disc = base.radio.mean_range_m if args.metric == "disc" else None
+                _draw(world_map, plan, disc, args.png / f"{label.split()[0]}_{spec}.png")
         rows.append(row)
         print(
             f"{label:22} {world_map.area_m2 or 0:8.0f} "
