@@ -249,40 +249,25 @@ def main() -> None:
 
 
 def _draw(world_map: MapModel, plan: Placement, range_m: float | None, path: Path) -> None:
-    """The floor, the placed routers, their links and (``range_m``) the covered discs."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """The run's own final-map picture (relayswarm/plot.py) of the placed routers and links."""
+    from relayswarm.plot import plot_final
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig, ax = plt.subplots(figsize=(10, 4.5))
-    if world_map.boundary is not None:
-        ax.plot(*world_map.boundary.exterior.xy, color="black", lw=1)
-    if range_m is not None:
-        points = np.vstack([plan.positions, np.asarray(world_map.base, dtype=float)[None, :]])
-        covered = shapely.union_all([shapely.Point(*p).buffer(range_m) for p in points])
-        if world_map.boundary is not None:
-            covered = covered.intersection(world_map.boundary)
-        for geom in getattr(covered, "geoms", [covered]):
-            if hasattr(geom, "exterior"):
-                ax.fill(*geom.exterior.xy, color="tab:green", alpha=0.15, lw=0)
-    for s in world_map.solids:
-        for g in getattr(s.footprint, "geoms", [s.footprint]):
-            ax.fill(*g.exterior.xy, color="dimgray", lw=0)
     nodes = np.vstack([np.asarray(world_map.base, dtype=float)[None, :], plan.positions])
-    for k, par in enumerate(plan.parents, start=1):
-        ax.plot(*zip(nodes[par], nodes[k], strict=True), color="tab:blue", lw=0.8)
-    ax.plot(*plan.positions.T, "o", color="tab:blue", ms=4)
-    ax.plot(*world_map.base, "s", color="black", ms=7)
+    links = np.zeros((len(nodes), len(nodes)), dtype=bool)
+    for k, parent in enumerate(plan.parents, start=1):
+        links[k, parent] = links[parent, k] = True
     share = 100 * plan.coverage[-1] if plan.coverage else 0.0
-    ax.set_title(
+    title = (
         f"{world_map.name}: {len(plan.positions)} routers placed greedily, {share:.1f} % covered"
     )
-    ax.set_aspect("equal")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    alive = np.ones(len(nodes), dtype=bool)
+    if range_m is None:  # signal coverage: no discs to draw (plot_final draws them alive only)
+        alive[1:] = False
+        sets = dict.fromkeys(range(1, len(nodes)), "BS1")
+    else:
+        sets = {}
+    plot_final(path, world_map, nodes, alive, links, range_m or 0.0, sets, title)
 
 
 if __name__ == "__main__":
