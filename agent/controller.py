@@ -7,7 +7,8 @@ give the same commands, in any process, on any transport. One step:
 1. integrate the odometry heading (random-walk holds a direction in that frame);
 2. smooth RSSI and forget quiet neighbours (:mod:`agent.neighbours`);
 3. estimate bearings (:mod:`agent.bearing`, ``pf`` or ``oracle``), of the K strongest
-   neighbours only when ``bearing_max_neighbours`` = K is set (:func:`agent.neighbours.attended`);
+   neighbours only when ``bearing_max_neighbours`` = K is set (:func:`agent.neighbours.attended`),
+   and of lower ids only with ``bearing_lower_ids_only`` (the anchored forces read no others);
 4. judge the previous command with this odometry and update acquiescence
    (:mod:`agent.acquiescence`) and, in ``tether`` mode, the tether (:mod:`agent.tether`), in
    ``anchored`` mode the id-ordered anchors (:mod:`agent.anchoring`) and, with
@@ -63,6 +64,7 @@ class Controller:
         mode = self._tether
         leaves = config.anchor_leaf_explore
         self._leaves = mode if isinstance(mode, Anchoring) and leaves else None
+        self._lower_only = config.bearing_lower_ids_only
         self._heading = 0.0
         self._set = BS1
         self._behaviour = STOP
@@ -102,7 +104,11 @@ class Controller:
         smoothed = self._neighbours.update(obs.tick, obs.rssi)
         # the K strongest only, with bearing_max_neighbours = K (None: all, the same object)
         tracked = attended(smoothed, self.config.bearing_max_neighbours)
-        self._estimates = self._bearings.update(obs, tracked.keys())
+        estimated = tracked.keys()
+        if self._lower_only:  # no force reads a higher id's bearing: it stays 0 in ranked()
+            k = self.robot_id
+            estimated = [n for n in estimated if n < k]
+        self._estimates = self._bearings.update(obs, estimated)
         neighbours = ranked(tracked, self._estimates)  # strongest first: selections slice it
 
         acq = self._acquiescence

@@ -348,6 +348,12 @@ class ControllerConfig(_Frozen):
         description="anchored: a retreat blocked for 10 s follows the wall for up to this long "
         "(agent/detour.py; 0: off)",
     )
+    bearing_lower_ids_only: bool = Field(
+        False,
+        description="anchored, with anchor_disperse_from_lower and anchor_aggregate_to_lower: "
+        "estimate bearings of lower ids only, the only ones a force reads (the filter's work "
+        "halves; its random draws change, so results differ from the default)",
+    )
     anchor_reception_window_ticks: int = Field(
         25,
         ge=1,
@@ -368,6 +374,16 @@ class ControllerConfig(_Frozen):
             raise ValueError(
                 "thresholds in dBm must satisfy random_walk > dispersion >= aggregation, got "
                 f"{s_rw:g}, {s_d:g}, {s_a:g}"
+            )
+        if self.bearing_lower_ids_only and not (
+            self.exploration == "anchored"
+            and self.anchor_disperse_from_lower
+            and self.anchor_aggregate_to_lower
+        ):
+            raise ValueError(
+                "bearing_lower_ids_only needs exploration = 'anchored' with "
+                "anchor_disperse_from_lower and anchor_aggregate_to_lower: otherwise the "
+                "forces read the bearings of higher ids too"
             )
         lo, hi = self.wall_follow_turn_deg
         if not 0 <= lo <= hi <= 180:

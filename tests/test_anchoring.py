@@ -451,3 +451,76 @@ def test_following_the_newest_aggregates_towards_the_highest_lower_id_at_the_flo
     assert behaviour(True, {1: near, 3: rest, 4: rest}) == "dispersion"
     # higher ids never count
     assert behaviour(True, {3: rest, 4: rest, 6: weak}) == "stop"
+
+
+def _band(**extra: object) -> ControllerConfig:
+    """The anchored mode with both forces from lower ids (the band of docs/results.md)."""
+    return ControllerConfig(
+        exploration="anchored",
+        anchor_disperse_from_lower=True,
+        anchor_aggregate_to_lower=True,
+        anchor_release_s=0.0,
+        c=2,
+        acquiescence_threshold=2.0,  # visit BS2 too
+        **extra,
+    )
+
+
+def _crowd(seed: int, ticks: int) -> list[Observation]:
+    """Robot 4 among lower ids 0-3 and higher ids 6-9 at random levels and bearings."""
+    rng = np.random.default_rng(seed)
+    out = []
+    free = (2.0,) * 16
+    for tick in range(ticks):
+        # lower ids drift across S_d and S_a (about -64 dBm), above the link floor; higher ids
+        # anywhere, some close enough to push if they were counted
+        swing = 7.0 * math.sin(tick / 60.0)
+        heard = {n: -61.0 + swing + float(rng.normal(0, 1)) for n in (0, 1, 3)}
+        heard |= {n: float(rng.uniform(-75, -50)) for n in (6, 7, 9) if rng.random() < 0.9}
+        if 300 <= tick < 340:
+            heard[7] = -44.0  # a follower too close: random-walk, which reads no bearing
+        truth = {n: float(rng.uniform(-math.pi, math.pi)) for n in heard}
+        prox = free if rng.random() < 0.9 else tuple(float(v) for v in rng.uniform(0.2, 2.0, 16))
+        odo = (float(rng.uniform(0, 0.1)), 0.0, float(rng.normal(0, 0.05)))
+        out.append(Observation(tick, tick * DT, odo, prox, 2.0, False, heard, truth))
+    return out
+
+
+def test_bearings_of_lower_ids_only_change_no_command() -> None:
+    # exact oracle bearings (no draws): whatever higher ids' bearings are, no command reads them
+    observations = _crowd(seed=5, ticks=800)
+
+    def run(lower_only: bool) -> tuple[list[tuple[float, float, str]], set[int]]:
+        cfg = _band(bearing="oracle", oracle_noise_deg=0.0, bearing_lower_ids_only=lower_only)
+        ctl = Controller(cfg, robot_id=4, seed=1, dt=DT)
+        commands, estimated = [], set()
+        for o in observations:
+            cmd = ctl.step(o)
+            commands.append((cmd.linear, cmd.angular, ctl.behaviour))
+            estimated |= set(ctl.telemetry().bearings)
+        return commands, estimated
+
+    (every, every_ids), (lower, lower_ids) = run(False), run(True)
+    assert lower == every
+    assert {b for _, _, b in every} >= {"dispersion", "aggregation", "random-walk"}
+    assert every_ids == {0, 1, 3, 6, 7, 9} and lower_ids == {0, 1, 3}
+
+
+def test_the_filter_tracks_lower_ids_only_with_the_option() -> None:
+    ctl = Controller(_band(bearing="pf", bearing_lower_ids_only=True), robot_id=4, seed=1, dt=DT)
+    for o in _crowd(seed=6, ticks=20):
+        ctl.step(o)
+    assert set(ctl.telemetry().bearings) == {0, 1, 3}
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        {"exploration": "paper"},
+        {"exploration": "anchored", "anchor_disperse_from_lower": True},
+        {"exploration": "anchored", "anchor_aggregate_to_lower": True},
+    ],
+)
+def test_lower_ids_only_needs_both_forces_from_lower_ids(config: dict[str, object]) -> None:
+    with pytest.raises(ValueError, match="bearing_lower_ids_only needs"):
+        ControllerConfig(bearing_lower_ids_only=True, **config)
