@@ -28,11 +28,6 @@ produced (``Observation.odometry``, dx = forward displacement in the previous ro
    configured one). Exploration then dies down over time and BS1 relaxes the network into
    a settled, connected configuration instead of robots wandering off forever; with
    ``acquiescence_growth = 1`` this is exactly the paper's motivation.
-6. Bounded episodes (beyond the paper, off by default): with ``acquiescence_episode_max_s``
-   = E, the decay runs at max(decay, threshold / E), so an episode lasts at most E seconds
-   whatever the threshold has grown to. Why: with the office's growth 1.5 and decay 0.25 an
-   episode at the capped threshold (200 s) lasts 800 s, long enough to take a router from the
-   rim back to the base's room (docs/results.md, session 17).
 
 Switching (Fig. 3c) is done by :mod:`agent.behaviour_sets`: BS1 -> BS2 when A reaches
 ``acquiescence_threshold`` (if ``bs2`` is on), BS2 -> BS1 when A is back to 0. A robot held
@@ -41,7 +36,7 @@ still by a wall therefore enters BS2 after ``threshold`` seconds and returns to 
 
 Parameters: ``acquiescence_threshold``, ``acquiescence_decay_per_s``,
 ``acquiescence_progress_ok``, ``acquiescence_min_neighbours``, ``acquiescence_growth``,
-``acquiescence_episode_max_s``, ``max_speed_mps``.
+``max_speed_mps``.
 """
 
 from __future__ import annotations
@@ -77,7 +72,6 @@ class Acquiescence:
         self._max_threshold = MAX_GROWTH * config.acquiescence_threshold
         self._growth = config.acquiescence_growth
         self._decay = config.acquiescence_decay_per_s
-        self._episode_max = config.acquiescence_episode_max_s
         self._progress_ok = config.acquiescence_progress_ok
         self._min_neighbours = config.acquiescence_min_neighbours
         self._min_speed = MIN_DRIVE_FRACTION * config.max_speed_mps
@@ -100,10 +94,7 @@ class Acquiescence:
         """Apply build-up or decay, then the reset rule; return the new value."""
         dt = self._dt
         if bs2_running:
-            decay = self._decay
-            if self._episode_max is not None:
-                decay = max(decay, self._threshold / self._episode_max)
-            self.value = max(0.0, self.value - decay * dt)
+            self.value = max(0.0, self.value - self._decay * dt)
         elif self._attempt is _INTERRUPTED:
             self.value += dt
         elif self._attempt is _DRIVE and self._commanded >= self._min_speed:

@@ -238,14 +238,6 @@ class ControllerConfig(_Frozen):
         le=10.0,
         description="threshold multiplier after each BS2 episode (1 = the paper; >1 settles)",
     )
-    acquiescence_episode_max_s: float | None = Field(
-        None,
-        gt=0,
-        le=100_000,
-        description="a BS2 episode lasts at most this long: the decay runs at least "
-        "threshold / this, so growing patience makes episodes rarer but not longer "
-        "(None: the paper, threshold / decay)",
-    )
     acquiescence_progress_ok: float = Field(
         0.8, gt=0, le=1, description="share of the commanded displacement that is full progress"
     )

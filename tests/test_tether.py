@@ -143,34 +143,6 @@ def test_an_episode_the_tether_cuts_short_does_not_grow_patience() -> None:
     assert acq.threshold == pytest.approx(1.5)  # spent: patience grows
 
 
-def _episode_ticks(acq: Acquiescence) -> int:
-    """Block the robot until BS2 is due, then count the ticks until the episode is spent."""
-    while not acq.reached():
-        acq.record(Attempt.INTERRUPTED, 0.0)
-        acq.update(0.0, strong_neighbours=5, bs2_running=False)
-    ticks = 0
-    while not acq.exhausted():
-        acq.update(0.0, strong_neighbours=5, bs2_running=True)
-        ticks += 1
-    return ticks
-
-
-def test_a_bounded_episode_stays_short_while_patience_grows() -> None:
-    # threshold 10 s, decay 0.25/s: the paper's episode is 40 s, 60 s, 90 s as patience grows
-    grown = dict(acquiescence_threshold=10.0, acquiescence_decay_per_s=0.25)
-    grown["acquiescence_growth"] = 1.5
-    paper = Acquiescence(ControllerConfig(**grown), DT)
-    bounded = Acquiescence(ControllerConfig(**grown, acquiescence_episode_max_s=30.0), DT)
-    paper_s = [_episode_ticks(paper) * DT for _ in range(3)]
-    bounded_s = [_episode_ticks(bounded) * DT for _ in range(3)]
-    assert paper_s == pytest.approx([40.0, 60.0, 90.0], abs=DT)
-    assert bounded_s == pytest.approx([30.0, 30.0, 30.0], abs=DT)
-    assert bounded.threshold == pytest.approx(paper.threshold)  # patience grows all the same
-    # a bound longer than the paper's episode changes nothing
-    loose = Acquiescence(ControllerConfig(**grown, acquiescence_episode_max_s=1000.0), DT)
-    assert _episode_ticks(loose) * DT == pytest.approx(40.0, abs=DT)
-
-
 def _square(trail: Trail, side_m: float) -> None:
     """Drive a square (counter-clockwise, 0.1 m steps) back to where it started."""
     for _ in range(4):
