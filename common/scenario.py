@@ -343,8 +343,8 @@ class ControllerConfig(_Frozen):
     bearing_lower_ids_only: bool = Field(
         False,
         description="anchored, with anchor_disperse_from_lower and anchor_aggregate_to_lower: "
-        "estimate bearings of lower ids only, the only ones a force reads (the filter's work "
-        "halves; its random draws change, so results differ from the default)",
+        "estimate bearings of lower ids only, the only ones a force reads (fewer filters to run; "
+        "its random draws change, so results differ from the default)",
     )
     anchor_reception_window_ticks: int = Field(
         25,

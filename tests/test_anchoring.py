@@ -467,7 +467,7 @@ def _band(**extra: object) -> ControllerConfig:
 
 
 def _crowd(seed: int, ticks: int) -> list[Observation]:
-    """Robot 4 among lower ids 0-3 and higher ids 6-9 at random levels and bearings."""
+    """Robot 4 among lower ids 0, 1, 3 and higher ids 6, 7, 9 at random levels and bearings."""
     rng = np.random.default_rng(seed)
     out = []
     free = (2.0,) * 16

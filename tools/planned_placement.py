@@ -262,12 +262,8 @@ def _draw(world_map: MapModel, plan: Placement, range_m: float | None, path: Pat
         f"{world_map.name}: {len(plan.positions)} routers placed greedily, {share:.1f} % covered"
     )
     alive = np.ones(len(nodes), dtype=bool)
-    if range_m is None:  # signal coverage: no discs to draw (plot_final draws them alive only)
-        alive[1:] = False
-        sets = dict.fromkeys(range(1, len(nodes)), "BS1")
-    else:
-        sets = {}
-    plot_final(path, world_map, nodes, alive, links, range_m or 0.0, sets, title)
+    # signal coverage (range_m None): discs of radius 0, that is none drawn
+    plot_final(path, world_map, nodes, alive, links, range_m or 0.0, {}, title)
 
 
 if __name__ == "__main__":
