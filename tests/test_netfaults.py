@@ -58,9 +58,14 @@ ROBOTS, SEED = 4, 5
 LOSS = 0.1  # per packet, each direction
 DELAY_MS, JITTER_MS = 50.0, 20.0  # each direction, per chunk
 PARTITION_S = 3.0
-REALTIME_FACTOR = 5.0  # sim seconds per wall second: 40 s of simulated deployment in 8 s
+REALTIME_FACTOR = 5.0  # sim seconds per wall second: 60 s of simulated deployment in 12 s
 LOCKSTEP_MAX_T = 15.0  # 75 ticks at dt = 0.2 s
-REALTIME_MAX_T = 40.0  # 200 ticks
+# Over the delayed link a command acts 2-3 ticks after its reading (0.4-0.6 simulated s at this
+# factor), and the four robots leave the entry room later than in process: at t = 40 s a fifth
+# of runs were still at their start coverage (gains 0.985-1.245 in 10 runs through the proxy
+# alone; 1.001 and 1.000 in CI and on an idle machine with the loss too), while 12 in-process
+# seeds gained 1.17-1.30. By t = 60 s those proxy runs gained 1.14-1.37.
+REALTIME_MAX_T = 60.0  # 300 ticks
 # The partition holds the bases still from t = 10 to about 25 s, so that run ends at 60 s: the
 # in-process run of this seed dips to 0.99 of its start coverage at t = 20 s and levels off at
 # 1.21-1.23 from t = 40 s. Ended at 40 s, the swarm was still on that climb, and on a loaded
@@ -388,11 +393,11 @@ def _start_poses() -> dict[int, tuple[float, float]]:
 def _assert_deployed(result: dict[str, Any]) -> float:
     """Coverage clearly above the start and the robots moved; return the coverage gain.
 
-    The in-process run of this seed gains 21 % by t = 40 s and realtime runs here gained
-    22-48 %; on a machine at load average 57 one gained 10 %: 5 % is the bar.
+    The in-process run of this seed gains 21-22 % by t = 40-60 s; realtime runs over the lossy,
+    delayed link gained 14-37 % by t = 60 s (see REALTIME_MAX_T): 5 % is the bar.
     """
     gain = result["coverage_m2"] / result["initial_coverage_m2"]
-    assert gain > 1.05, result["coverage_series"][-5:]
+    assert gain > 1.05, (result["coverage_series"][-5:], result["distance_travelled_m"])
     start = _start_poses()
     moved = {r["id"]: math.dist((r["x"], r["y"]), start[r["id"]]) for r in result["robots_final"]}
     # the swarm spread out (one robot may stay by the base as the first link: robot 3 of this
