@@ -816,14 +816,26 @@ def _run_suite(
 ) -> None:
     """`relayswarm experiment SUITE`: check, run with a progress line per run, print the table."""
     from common import scenario as scen
-    from relayswarm.experiment import SUITES, planned_runs, run_experiment, select, with_overrides
+    from relayswarm.experiment import (
+        SUITES,
+        planned_runs,
+        run_experiment,
+        scenario_ref,
+        select,
+        with_overrides,
+    )
 
     extra = {**(sets or {}), **({} if pf_kernel is None else {"controller.pf_kernel": pf_kernel})}
     suite_conditions = with_overrides(SUITES[suite], extra)
     try:
-        if sets:  # an unknown key or a bad value fails here, not in every run
-            scen.load("office").with_overrides(**sets)
         conditions = select(suite_conditions, only)
+        # an unknown key or a bad value fails here, not in every run; each condition with its
+        # own overrides, so a key valid only in its mode (anchored) is judged where it is set
+        for cond in conditions if sets else ():
+            try:
+                scen.load(scenario_ref(cond.scenario)).with_overrides(**cond.overrides)
+            except ValueError as err:
+                raise ValueError(f"{cond.name}: {err}") from None
         if radio is not None:
             from common.scenario import radio_preset
 

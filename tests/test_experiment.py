@@ -262,6 +262,25 @@ def test_pf_kernel_reaches_every_run_of_a_suite() -> None:
 
 
 @pytest.mark.e2e
+def test_a_set_key_of_one_mode_is_judged_on_the_conditions_it_reaches(tmp_path: Path) -> None:
+    # bearing_lower_ids_only is valid only in the anchored mode: a suite whose paper row would
+    # get it is refused before any run, naming the row; the anchored row alone takes it
+    sets = ("--set", "controller.anchor_disperse_from_lower=true")
+    sets += ("--set", "controller.anchor_aggregate_to_lower=true")
+    sets += ("--set", "controller.bearing_lower_ids_only=true")
+    base = ("experiment", "tuning", "--runs", "1", "--max-time", "2", "--jobs", "1", *sets)
+    r = relayswarm(*base, "--out", str(tmp_path / "all"), timeout=120)
+    assert r.returncode == 2, r.stderr[-3000:]
+    assert "tuning paper kind" in r.stderr and "bearing_lower_ids_only needs" in r.stderr
+    assert not (tmp_path / "all").exists()
+    out = tmp_path / "anchored"
+    r = relayswarm(*base, "--only", "tuning anchored kind", "--out", str(out), timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    key = json.loads((out / "runs" / "tuning_anchored_kind" / "s1" / "condition.json").read_text())
+    assert key["overrides"]["controller.bearing_lower_ids_only"] is True
+
+
+@pytest.mark.e2e
 def test_pf_kernel_and_set_runs_are_not_reused_for_the_reference_kernel(tmp_path: Path) -> None:
     out = tmp_path / "k"
     base = ("experiment", "paper", "--runs", "1", "--max-time", "2", "--jobs", "1")
