@@ -815,27 +815,14 @@ def _run_suite(
     sets: dict[str, Any] | None = None,
 ) -> None:
     """`relayswarm experiment SUITE`: check, run with a progress line per run, print the table."""
-    from common import scenario as scen
-    from relayswarm.experiment import (
-        SUITES,
-        planned_runs,
-        run_experiment,
-        scenario_ref,
-        select,
-        with_overrides,
-    )
+    from relayswarm import experiment as ex
 
     extra = {**(sets or {}), **({} if pf_kernel is None else {"controller.pf_kernel": pf_kernel})}
-    suite_conditions = with_overrides(SUITES[suite], extra)
+    suite_conditions = ex.with_overrides(ex.SUITES[suite], extra)
     try:
-        conditions = select(suite_conditions, only)
-        # an unknown key or a bad value fails here, not in every run; each condition with its
-        # own overrides, so a key valid only in its mode (anchored) is judged where it is set
-        for cond in conditions if sets else ():
-            try:
-                scen.load(scenario_ref(cond.scenario)).with_overrides(**cond.overrides)
-            except ValueError as err:
-                raise ValueError(f"{cond.name}: {err}") from None
+        conditions = ex.select(suite_conditions, only)
+        if sets:  # an unknown key or a bad value fails here, not in every run
+            ex.check_scenarios(conditions)
         if radio is not None:
             from common.scenario import radio_preset
 
@@ -845,14 +832,14 @@ def _run_suite(
     label = "experiment" if suite == "paper" else f"experiment-{suite}"
     out_dir = out or _default_out(label, runs)
     jobs = jobs or (os.cpu_count() or 1)
-    total, start = planned_runs(conditions, runs), time.monotonic()
+    total, start = ex.planned_runs(conditions, runs), time.monotonic()
 
     def wall() -> str:  # what the suite cost, printed at its end even when runs failed
         return f"{label}: {total} runs, {jobs} jobs, wall time {time.monotonic() - start:,.1f} s"
 
     with _progress_lines(label, total) as tick:
         try:
-            run_experiment(
+            ex.run_experiment(
                 runs,
                 jobs,
                 transport.value,

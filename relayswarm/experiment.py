@@ -301,6 +301,21 @@ def select(conditions: Iterable[Condition], only: Iterable[str] = ()) -> tuple[C
     return picked
 
 
+def check_scenarios(conditions: Iterable[Condition]) -> None:
+    """Each condition's scenario with its own overrides, so a bad --set fails before any run.
+
+    Per condition, not once on the office: a key valid only in one mode (anchored) is judged
+    on the rows that run it, and the error names the row where it would not be.
+    """
+    from common import scenario as scen
+
+    for cond in conditions:
+        try:
+            scen.load(scenario_ref(cond.scenario)).with_overrides(**cond.overrides)
+        except ValueError as err:
+            raise ValueError(f"{cond.name}: {err}") from None
+
+
 def with_overrides(
     conditions: Iterable[Condition], extra: Mapping[str, Any]
 ) -> tuple[Condition, ...]:
