@@ -60,11 +60,13 @@ DELAY_MS, JITTER_MS = 50.0, 20.0  # each direction, per chunk
 PARTITION_S = 3.0
 REALTIME_FACTOR = 5.0  # sim seconds per wall second: 60 s of simulated deployment in 12 s
 LOCKSTEP_MAX_T = 15.0  # 75 ticks at dt = 0.2 s
-# Over the delayed link a command acts 2-3 ticks after its reading (0.4-0.6 simulated s at this
-# factor), and the four robots leave the entry room later than in process: at t = 40 s a fifth
-# of runs were still at their start coverage (gains 0.985-1.245 in 10 runs through the proxy
+# Over the delayed link a command acts 1-20 ticks after its reading (mostly 2-3), and with that
+# jitter the four robots leave the entry room later than in process: at t = 40 s a fifth of
+# runs were still at their start coverage (gains 0.985-1.245 in 10 runs through the proxy
 # alone; 1.001 and 1.000 in CI and on an idle machine with the loss too), while 12 in-process
-# seeds gained 1.17-1.30. By t = 60 s those proxy runs gained 1.14-1.37.
+# seeds gained 1.17-1.30. By t = 60 s those proxy runs gained 1.14-1.37. That slower start is a
+# bug of its own, pinned deterministically by the strict xfail in tests/test_command_jitter.py
+# (a fixed lag of 3 ticks deploys as in process; the jitter does not); this test is the link's.
 REALTIME_MAX_T = 60.0  # 300 ticks
 # The partition holds the bases still from t = 10 to about 25 s, so that run ends at 60 s: the
 # in-process run of this seed dips to 0.99 of its start coverage at t = 20 s and levels off at
