@@ -39,7 +39,8 @@ def _gain(seed: int, lag: np.random.Generator | int) -> float:
         r: Controller(sc.controller, r, sc.seed, sc.dt_s) for r in episode.world.robot_ids
     }
     lags = np.array([k for k, _ in LAG_TICKS])
-    weights = np.array([n for _, n in LAG_TICKS], dtype=float)
+    share = np.array([n for _, n in LAG_TICKS], dtype=float)
+    share /= share.sum()
     in_flight: dict[int, list[tuple[int, Command]]] = {r: [] for r in controllers}
     arrives: dict[int, int] = {r: -1 for r in controllers}
     held: dict[int, Command] = {}
@@ -47,7 +48,7 @@ def _gain(seed: int, lag: np.random.Generator | int) -> float:
     def exchange(observations: Mapping[int, Observation]) -> dict[int, Command]:
         tick = episode.world.tick
         for rid, obs in observations.items():
-            late = lag if isinstance(lag, int) else int(lag.choice(lags, p=weights / weights.sum()))
+            late = lag if isinstance(lag, int) else int(lag.choice(lags, p=share))
             arrives[rid] = max(arrives[rid], tick + late)  # in order: a stall holds the rest
             in_flight[rid].append((arrives[rid], controllers[rid].step(obs)))
         for rid, queue in in_flight.items():
