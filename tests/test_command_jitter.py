@@ -5,8 +5,15 @@ after the reading it answers (mostly 2-3; the world's own count in one run, ``LA
 below). There, at t = 40 s, about a fifth of the realtime runs of 4 robots had not left the
 entry room. These tests replay that delivery in process: each robot's commands go through a
 delay line, in order as TCP keeps them, and the world applies each robot's latest arrived
-command (realtime's rule), so each run is one seed's, repeatable. A fixed lag of 3 ticks
-deploys as the in-process run does; the jittered one does not (the bug the strict xfail names).
+command (realtime's rule), so each run is one seed's, repeatable. Both a fixed lag of 3 ticks
+and the link's jittered lags deploy as the in-process run does.
+
+The histogram is of the lags the world saw, after TCP's in-order delivery had held commands
+behind a late one, so drawing from it and then holding them again doubles the lag (a mean of
+6.7 ticks against the link's 3.6; 30 % of commands within 3 ticks against 76 %). The delay
+line is fed instead the raw lags whose in-order result is that histogram: the lag seen is
+e_t = max(l_t, e_{t-1} - 1), so P(e <= k) = P(l <= k) P(e <= k + 1) and the raw law is
+F_l(k) = F_e(k) / F_e(k + 1) (:func:`raw_lag_law`).
 """
 
 from __future__ import annotations
@@ -14,7 +21,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
-import pytest
 
 from agent.controller import Controller
 from common.messages import Command, Observation
@@ -31,6 +37,15 @@ LAG_TICKS += ((10, 9), (11, 4), (12, 4), (13, 4), (14, 4), (15, 4), (16, 3), (17
 LAG_TICKS += ((19, 3), (20, 1))
 
 
+def raw_lag_law(seen: tuple[tuple[int, int], ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The lags to draw, and their probabilities, so that in-order delivery shows ``seen``."""
+    lags = np.array([k for k, _ in seen])
+    f_seen = np.cumsum([n for _, n in seen], dtype=float)
+    f_seen /= f_seen[-1]
+    f_raw = np.maximum.accumulate(f_seen / np.append(f_seen[1:], 1.0))  # counts are noisy
+    return lags, np.diff(f_raw, prepend=0.0)
+
+
 def _gain(seed: int, lag: np.random.Generator | int) -> float:
     """Coverage at T_S over the start, 4 robots in the office, commands through the delay line."""
     episode = build_episode(*resolve(RunOptions(robots=4, seed=seed, max_time=T_S)))
@@ -38,9 +53,7 @@ def _gain(seed: int, lag: np.random.Generator | int) -> float:
     controllers = {
         r: Controller(sc.controller, r, sc.seed, sc.dt_s) for r in episode.world.robot_ids
     }
-    lags = np.array([k for k, _ in LAG_TICKS])
-    share = np.array([n for _, n in LAG_TICKS], dtype=float)
-    share /= share.sum()
+    lags, share = raw_lag_law(LAG_TICKS)
     in_flight: dict[int, list[tuple[int, Command]]] = {r: [] for r in controllers}
     arrives: dict[int, int] = {r: -1 for r in controllers}
     held: dict[int, Command] = {}
@@ -66,12 +79,18 @@ def test_commands_a_fixed_3_ticks_late_deploy_as_in_process() -> None:
     assert all(g > 1.05 for g in gains.values()), gains
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: commands held for a jittered number of ticks (1-20, in order) slow the "
-    "deployment: 5 of 10 seeds gain 5 % or less by t = 40 s (0.984-1.048); a fixed 3-tick lag "
-    "gains 17-27 % on all 10",
-)
+def test_the_delay_line_shows_the_links_lag_histogram() -> None:
+    """The raw law, held in order, gives back the world's counts (each share within 0.5 %)."""
+    lags, share = raw_lag_law(LAG_TICKS)
+    rng = np.random.default_rng(3)
+    arrives, seen = -1, np.zeros(lags.max() + 1)
+    for tick, late in enumerate(rng.choice(lags, size=100_000, p=share)):
+        arrives = max(arrives, tick + int(late))
+        seen[arrives - tick] += 1
+    counts = np.array([n for _, n in LAG_TICKS], dtype=float)
+    assert np.allclose(seen[lags] / seen.sum(), counts / counts.sum(), atol=0.005)
+
+
 def test_commands_with_the_lossy_links_jitter_deploy_as_in_process() -> None:
     rng = np.random.default_rng(101)
     gains = {seed: round(_gain(seed, rng), 3) for seed in SEEDS}

@@ -64,9 +64,9 @@ LOCKSTEP_MAX_T = 15.0  # 75 ticks at dt = 0.2 s
 # jitter the four robots leave the entry room later than in process: at t = 40 s a fifth of
 # runs were still at their start coverage (gains 0.985-1.245 in 10 runs through the proxy
 # alone; 1.001 and 1.000 in CI and on an idle machine with the loss too), while 12 in-process
-# seeds gained 1.17-1.30. By t = 60 s those proxy runs gained 1.14-1.37. That slower start is a
-# bug of its own, pinned deterministically by the strict xfail in tests/test_command_jitter.py
-# (a fixed lag of 3 ticks deploys as in process; the jitter does not); this test is the link's.
+# seeds gained 1.17-1.30. By t = 60 s those proxy runs gained 1.14-1.37. Replayed in process
+# (tests/test_command_jitter.py), the commands' measured lags, fixed or jittered, deploy as in
+# process, so what slows this link's start is not traced (docs/reliability.md).
 REALTIME_MAX_T = 60.0  # 300 ticks
 # The partition holds the bases still from t = 10 to about 25 s, so that run ends at 60 s: the
 # in-process run of this seed dips to 0.99 of its start coverage at t = 20 s and levels off at
