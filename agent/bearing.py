@@ -86,6 +86,7 @@ def make_estimator(
         process_noise_m=config.max_speed_mps * dt,
         rng=rng,
         kernel=config.pf_kernel,
+        memory_ticks=config.bearing_memory_ticks,
     )
 
 
@@ -177,8 +178,11 @@ class ParticleBearings:
         process_noise_m: float,
         rng: np.random.Generator,
         kernel: str = "numpy",
+        memory_ticks: int = 0,
     ) -> None:
         self._p = particles
+        self._memory = memory_ticks
+        self._absent_since: dict[int, int] = {}  # remembered ids not present now: since when
         self._sigma = rssi_sigma_db
         self._radio = radio
         self._q = process_noise_m
@@ -202,12 +206,34 @@ class ParticleBearings:
 
     def update(self, obs: Observation, present: Collection[int]) -> dict[int, float]:
         """Track membership, run one filter step, return the bearing of every present neighbour."""
+        if self._memory:
+            present = self._remember(obs.tick, present)
         self._membership(obs.rssi, present)
         if not self.ids:
             return {}
         z = np.array([obs.rssi.get(nid, np.nan) for nid in self.ids])
         bearings = self.step(obs.odometry, z)
-        return dict(zip(self.ids, bearings.tolist(), strict=True))
+        out = dict(zip(self.ids, bearings.tolist(), strict=True))
+        for nid in self._absent_since:  # remembered, not present: tracked, but no bearing
+            del out[nid]
+        return out
+
+    def _remember(self, tick: int, present: Collection[int]) -> set[int]:
+        """``present`` plus the ids forgotten less than ``memory_ticks`` ago: the filters to keep.
+
+        The neighbour table forgets a neighbour a few ticks after its last reading, and links
+        near S_a drop out that often (in the office, half of all filter restarts came back
+        within 0.8 s); a remembered filter is only predicted meanwhile and resumes where it was
+        when the neighbour is heard again, instead of restarting on the ring.
+        """
+        current = set(present)
+        absent = self._absent_since
+        for nid in self.ids:
+            if nid in current:
+                absent.pop(nid, None)
+            elif tick - absent.setdefault(nid, tick) >= self._memory:
+                del absent[nid]  # forgotten for good: _membership drops its filter
+        return current | absent.keys()
 
     def step(self, odometry: tuple[float, float, float], rssi: np.ndarray) -> np.ndarray:
         """One predict-weight-resample cycle for all K neighbours; returns their bearings (K,).

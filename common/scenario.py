@@ -199,6 +199,13 @@ class ControllerConfig(_Frozen):
         description="bearings (and the force sums) for the K strongest neighbours only; "
         "None: all. Bounds the agent's work in a crowd; keep K >= c",
     )
+    bearing_memory_ticks: int = Field(
+        0,
+        ge=0,
+        le=10000,
+        description="pf: keep a forgotten neighbour's filter this many ticks (predicted only), "
+        "so it resumes if the neighbour is heard again; 0: drop it with the neighbour table",
+    )
     rssi_sigma_db: float = Field(
         3.0, gt=0, le=30, description="RSSI noise the particle filter assumes"
     )

@@ -40,8 +40,12 @@ def _drive(
     steps: int,
     seed: int,
     with_truth: bool = False,
+    unheard: range = range(0),
 ) -> list[dict[int, float]]:
-    """Drive a robot along a wandering path; return the bearing error per step per neighbour."""
+    """Drive a robot along a wandering path; return the bearing error per step per neighbour.
+
+    During the steps in ``unheard`` no neighbour is heard (nor present): a dropout.
+    """
     rng = np.random.default_rng(seed)
     x, y, th = 0.0, 0.0, 0.0
     errors: list[dict[int, float]] = []
@@ -74,13 +78,16 @@ def _drive(
             rssi=rssi,
             bearing_truth=truth if with_truth else None,
         )
-        est = estimator.update(obs, rssi.keys())
+        if k in unheard:
+            obs = Observation(k, k * DT, odom, (2.0,) * 16, 2.0, False, {})
+        est = estimator.update(obs, obs.rssi.keys())
         errors.append({nid: abs(_wrap(est[nid] - truth[nid])) for nid in est})
     return errors
 
 
-def _pf(seed: int = 7, particles: int = 128) -> ParticleBearings:
-    return ParticleBearings(particles, 3.0, RADIO, 0.5 * DT, np.random.default_rng(seed))
+def _pf(seed: int = 7, particles: int = 128, memory_ticks: int = 0) -> ParticleBearings:
+    rng = np.random.default_rng(seed)
+    return ParticleBearings(particles, 3.0, RADIO, 0.5 * DT, rng, memory_ticks=memory_ticks)
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
@@ -95,6 +102,33 @@ def test_pf_tracks_several_neighbours_at_once() -> None:
     errors = _drive(_pf(11), neighbours, steps=300, seed=11)
     for nid in neighbours:
         assert float(np.median([math.degrees(e[nid]) for e in errors[-100:]])) < 30.0
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_pf_memory_resumes_a_neighbour_after_a_dropout(seed: int) -> None:
+    """A converged filter, unheard for 8 ticks, is predicted through the gap and still right."""
+    gap = range(300, 308)
+    remembered = _drive(_pf(seed, memory_ticks=20), {0: (6.0, 3.0)}, 320, seed, unheard=gap)
+    assert all(not remembered[k] for k in gap)  # no bearing while it is not present
+    after = [math.degrees(e[0]) for e in remembered[308:313]]
+    assert max(after) < 30.0, after
+    forgot = _drive(_pf(seed), {0: (6.0, 3.0)}, 320, seed, unheard=gap)
+    assert float(np.median([math.degrees(e[0]) for e in forgot[308:313]])) > max(after)
+
+
+def test_pf_memory_drops_a_filter_after_its_ticks() -> None:
+    pf = _pf(memory_ticks=3)
+    heard = Observation(0, 0.0, (0.0, 0.0, 0.0), (), 2.0, False, {1: -55.0, 2: -60.0})
+    pf.update(heard, heard.rssi.keys())
+    cloud = pf.positions[0].copy()
+    for tick in (1, 2, 3):
+        out = pf.update(
+            Observation(tick, 0.1 * tick, (0.0, 0.0, 0.0), (), 2.0, False, {2: -60.0}), [2]
+        )
+        assert pf.ids == [1, 2] and list(out) == [2]
+    assert np.abs(pf.positions[0] - cloud).max() < 3 * 0.5 * DT  # predicted, not re-drawn
+    pf.update(Observation(4, 0.4, (0.0, 0.0, 0.0), (), 2.0, False, {2: -60.0}), [2])
+    assert pf.ids == [2]
 
 
 def test_pf_ring_initialisation_at_the_nominal_distance() -> None:
