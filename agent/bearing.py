@@ -26,6 +26,9 @@ being the neighbours the :class:`agent.neighbours.NeighbourTable` currently keep
   A new (or reappearing) neighbour starts on a ring at the nominal distance of its first
   reading, bearings uniform, radius spread log-normally by the assumed RSSI noise. Bearings
   are unobservable until the robot has moved: range-only measurements need a baseline.
+  With ``bearing_memory_ticks`` = M, a neighbour the table forgets keeps its filter for M more
+  ticks, only predicted and with no bearing given out, and resumes it if heard again: links
+  near S_a drop out for a few ticks at a time (:meth:`ParticleBearings._remember`).
 
   With ``bearing_max_neighbours`` = K, ``present`` is the K strongest neighbours only, so a
   neighbour that drops out of the top K *drops* its filter (and restarts on the ring if it
@@ -44,8 +47,9 @@ importing filterpy pulls in scipy.stats (1.3 s of start-up in every agent proces
 
 Reads: ``Observation.rssi``, ``Observation.odometry``, ``Observation.bearing_truth`` (oracle).
 Parameters: ``bearing``, ``particles``, ``rssi_sigma_db``, ``p0_dbm``, ``max_speed_mps``,
-``oracle_noise_deg``, ``pf_kernel`` (``numpy``, the reference above, or ``numba``: the same
-step compiled by :mod:`agent.pf_numba`, with the same draws but its own rounding).
+``oracle_noise_deg``, ``bearing_memory_ticks``, ``pf_kernel`` (``numpy``, the reference above,
+or ``numba``: the same step compiled by :mod:`agent.pf_numba`, with the same draws but its own
+rounding).
 """
 
 from __future__ import annotations
