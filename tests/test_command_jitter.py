@@ -46,6 +46,9 @@ def raw_lag_law(seen: tuple[tuple[int, int], ...]) -> tuple[np.ndarray, np.ndarr
     return lags, np.diff(f_raw, prepend=0.0)
 
 
+LAGS, SHARE = raw_lag_law(LAG_TICKS)  # what the delay line draws from
+
+
 def _gain(seed: int, lag: np.random.Generator | int) -> float:
     """Coverage at T_S over the start, 4 robots in the office, commands through the delay line."""
     episode = build_episode(*resolve(RunOptions(robots=4, seed=seed, max_time=T_S)))
@@ -53,7 +56,6 @@ def _gain(seed: int, lag: np.random.Generator | int) -> float:
     controllers = {
         r: Controller(sc.controller, r, sc.seed, sc.dt_s) for r in episode.world.robot_ids
     }
-    lags, share = raw_lag_law(LAG_TICKS)
     in_flight: dict[int, list[tuple[int, Command]]] = {r: [] for r in controllers}
     arrives: dict[int, int] = {r: -1 for r in controllers}
     held: dict[int, Command] = {}
@@ -61,7 +63,7 @@ def _gain(seed: int, lag: np.random.Generator | int) -> float:
     def exchange(observations: Mapping[int, Observation]) -> dict[int, Command]:
         tick = episode.world.tick
         for rid, obs in observations.items():
-            late = lag if isinstance(lag, int) else int(lag.choice(lags, p=share))
+            late = lag if isinstance(lag, int) else int(lag.choice(LAGS, p=SHARE))
             arrives[rid] = max(arrives[rid], tick + late)  # in order: a stall holds the rest
             in_flight[rid].append((arrives[rid], controllers[rid].step(obs)))
         for rid, queue in in_flight.items():
@@ -81,14 +83,13 @@ def test_commands_a_fixed_3_ticks_late_deploy_as_in_process() -> None:
 
 def test_the_delay_line_shows_the_links_lag_histogram() -> None:
     """The raw law, held in order, gives back the world's counts (each share within 0.5 %)."""
-    lags, share = raw_lag_law(LAG_TICKS)
     rng = np.random.default_rng(3)
-    arrives, seen = -1, np.zeros(lags.max() + 1)
-    for tick, late in enumerate(rng.choice(lags, size=100_000, p=share)):
+    arrives, seen = -1, np.zeros(LAGS.max() + 1)
+    for tick, late in enumerate(rng.choice(LAGS, size=100_000, p=SHARE)):
         arrives = max(arrives, tick + int(late))
         seen[arrives - tick] += 1
     counts = np.array([n for _, n in LAG_TICKS], dtype=float)
-    assert np.allclose(seen[lags] / seen.sum(), counts / counts.sum(), atol=0.005)
+    assert np.allclose(seen[LAGS] / seen.sum(), counts / counts.sum(), atol=0.005)
 
 
 def test_commands_with_the_lossy_links_jitter_deploy_as_in_process() -> None:
