@@ -124,7 +124,8 @@ class Anchoring:
         self.homing: Retreat | None = None
         self.detour = Detour(config.anchor_detour_s, dt)
         self.detouring = False  # the retreat follows a wall this tick (agent/detour.py)
-        self._lower: dict[int, float] = {}
+        # each lower id's level this tick: smoothed RSSI capped by its reception share
+        self.levels: dict[int, float] = {}
 
     def observe(
         self,
@@ -141,23 +142,23 @@ class Anchoring:
         self.margins.hear(raw, smoothed)
         self.reception.hear(raw)
         k, level = self.robot_id, self.reception.level
-        self._lower = {n: level(n, s) for n, s in smoothed.items() if n < k}
+        self.levels = {n: level(n, s) for n, s in smoothed.items() if n < k}
         self.leaf = is_leaf(k, smoothed, self.floor_dbm)
         floor, margin = self.floor_dbm, self.margins.margin
-        self.anchors = tuple(sorted(n for n, s in self._lower.items() if s >= floor + margin(n)))
+        self.anchors = tuple(sorted(n for n, s in self.levels.items() if s >= floor + margin(n)))
         need = self._need
         if self.homing is not None:
             restore = self._hysteresis
-            if sum(s >= floor + margin(n) + restore for n, s in self._lower.items()) >= need:
+            if sum(s >= floor + margin(n) + restore for n, s in self.levels.items()) >= need:
                 self.homing = None
         elif len(self.anchors) < need:
-            self.homing = Retreat.WEAK if self._lower else Retreat.LOST
+            self.homing = Retreat.WEAK if self.levels else Retreat.LOST
         return in_bs2 and self.homing is not None
 
     def linked(self) -> bool:
         """Some lower-id neighbour is still at or above the link floor (margin aside)."""
         floor = self.floor_dbm
-        return any(s >= floor for s in self._lower.values())
+        return any(s >= floor for s in self.levels.values())
 
     def start_episode(self, smoothed: Mapping[int, float]) -> None:
         """Nothing to hold on to beyond the anchors, which are re-judged every tick."""

@@ -37,7 +37,7 @@ wall-following ones.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -86,6 +86,7 @@ class Inputs(NamedTuple):
     neighbours: Sequence[Neighbour]
     home: Vector | None = None  # the tether's way back (agent/tether.py), when homing
     detour: bool = False  # a blocked retreat follows the wall instead (agent/detour.py)
+    levels: Mapping[int, float] | None = None  # lower ids' link levels (agent/anchoring.py)
 
 
 class Decision(NamedTuple):
@@ -205,7 +206,7 @@ class BehaviourSets:
             # they are pure: dispersion is computed only when aggregation is inactive
             c, rule, sat = cfg.c, cfg.closest_rule, cfg.force_saturation_db
             s_a, s_d = self.settling.thresholds()
-            towards = self._towards(neighbours)
+            towards = self._towards(neighbours, inputs)
             name, force = AGGREGATION, aggregation(towards, s_a, cfg.m_a, c, rule, sat)
             if force is None:
                 away = _below(neighbours, self._disperse_below)
@@ -225,11 +226,11 @@ class BehaviourSets:
             return Decision(HOMING, home)
         return Decision(RANDOM_WALK, walk)
 
-    def _towards(self, neighbours: Sequence[Neighbour]) -> Sequence[Neighbour]:
+    def _towards(self, neighbours: Sequence[Neighbour], inputs: Inputs) -> Sequence[Neighbour]:
         """Aggregation's neighbours: all, the lower ids, or the newest lower id at the floor."""
         below = self._aggregate_below
         if below is not None and self._newest_floor is not None:
-            return newest_lower(neighbours, below, self._newest_floor)
+            return newest_lower(neighbours, below, self._newest_floor, inputs.levels)
         return _below(neighbours, below)
 
     def _bs2(self, inputs: Inputs) -> Decision:

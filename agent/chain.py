@@ -18,19 +18,30 @@ Tried first and replaced: both forces over the c = 2 newest lower ids. A robot c
 base stopped as soon as both were within S_a, behind them, not past them (office seeds 1-2:
 96.8 % and 76.5 % connected coverage; docs/results.md, session 16).
 
-Reads: the smoothed RSSI and bearings of the neighbours, its own id, the link floor.
+"Heard at the link floor" is read from the link's level (:mod:`agent.reception`), not its
+smoothed RSSI: near the floor only the readings above sensitivity arrive, so a neighbour heard on
+one tick in ten still reads about 1 dB above it, and a robot was drawn towards a router it could
+barely hear, often behind walls.
+
+Reads: the smoothed RSSI and bearings of the neighbours, the lower ids' link levels
+(:class:`agent.anchoring.Anchoring`), its own id, the link floor.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 from agent.behaviours import Neighbour
 
 
 def newest_lower(
-    neighbours: Sequence[Neighbour], robot_id: int, floor_dbm: float
+    neighbours: Sequence[Neighbour],
+    robot_id: int,
+    floor_dbm: float,
+    levels: Mapping[int, float] | None = None,
 ) -> list[Neighbour]:
-    """The highest id below ``robot_id`` heard at or above the floor, as a list of one (or none)."""
-    heard = [n for n in neighbours if n.id < robot_id and n.rssi >= floor_dbm]
+    """The highest id below ``robot_id`` whose link level is at or above the floor, as a list of
+    one (or none); without ``levels``, the smoothed RSSI is the level."""
+    lv = levels or {}
+    heard = [n for n in neighbours if n.id < robot_id and lv.get(n.id, n.rssi) >= floor_dbm]
     return [max(heard, key=lambda n: n.id)] if heard else []

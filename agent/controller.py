@@ -64,6 +64,9 @@ class Controller:
         mode = self._tether
         leaves = config.anchor_leaf_explore
         self._leaves = mode if isinstance(mode, Anchoring) and leaves else None
+        # with anchor_follow_newest, whose link levels pick the newest (agent/chain.py)
+        newest = config.anchor_follow_newest
+        self._levels_of = mode if isinstance(mode, Anchoring) and newest else None
         self._lower_only = config.bearing_lower_ids_only
         self._heading = 0.0
         self._set = BS1
@@ -139,6 +142,7 @@ class Controller:
                 neighbours,
                 home,
                 tether.detouring,
+                self._levels_of.levels if self._levels_of is not None else None,
             ),
         )
         if chosen != self._set:

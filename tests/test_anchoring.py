@@ -453,6 +453,36 @@ def test_following_the_newest_aggregates_towards_the_highest_lower_id_at_the_flo
     assert behaviour(True, {3: rest, 4: rest, 6: weak}) == "stop"
 
 
+def test_following_the_newest_reads_its_link_level_not_the_rssi_of_the_readings_that_arrive() -> (
+    None
+):
+    """A newest lower id heard on one tick in three reads 1 dB above the floor (the readings that
+    arrive), but its reception share puts the link below it: it is not followed."""
+    s_a, s_d, _ = CFG.thresholds_dbm()
+    rest = (s_a + s_d) / 2.0
+    lower = {"anchor_disperse_from_lower": True, "anchor_aggregate_to_lower": True}
+    cfg = CFG.model_copy(
+        update=lower
+        | {"anchor_release_s": 0.0, "c": 2, "rssi_smoothing": 1.0, "anchor_follow_newest": True}
+    )
+
+    def behaviours(every: int) -> set[str]:
+        """Robot 5's behaviours over the last 30 ticks, robot 4 heard on one tick in `every`."""
+        ctl = Controller(cfg, 5, 2, DT)
+        rays = (2.0,) * 16
+        seen = set()
+        for tick in range(HEARD + 60):
+            heard = {2: rest, 3: rest} | ({4: FLOOR + 1.0} if tick % every == 0 else {})
+            ctl.step(Observation(tick, tick * DT, STILL, rays, 2.0, False, heard))
+            if tick >= HEARD + 30:
+                assert ctl.exploration.homing is None and ctl.behaviour_set == "BS1"
+                seen.add(ctl.behaviour)
+        return seen
+
+    assert behaviours(every=1) == {"aggregation"}  # heard on every tick: a link, followed
+    assert behaviours(every=3) == {"stop"}  # mostly unheard: 3, at the spacing, is the newest
+
+
 def _band(**extra: object) -> ControllerConfig:
     """The anchored mode with both forces from lower ids (the band of docs/results.md)."""
     return ControllerConfig(
