@@ -11,10 +11,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import shapely
 
 from common import scenario as scen
 from worldserver import metrics
-from worldserver.maps import load_map
+from worldserver.maps import MapModel, Solid, load_map
 from worldserver.world import World
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -67,6 +68,31 @@ def test_a_link_level_binds_the_placement() -> None:
     assert far <= 4 * hop + 1e-6
     loose = tool.place(world_map, channel, 4, -64.0, sc.radio.mean_range_m)
     assert loose.coverage[-1] > plan.coverage[-1]
+
+
+def test_no_router_stands_where_no_robot_can_drive() -> None:
+    """A wall across a 100 m hall seals its far half: nothing is placed there, although the
+    links through the wall are strong enough and the sealed half is what is left to cover."""
+    tool = _tool()
+    sc = scen.load("office").model_copy(update={"robots": 8})
+    s_a = sc.controller.thresholds_dbm()[0]
+
+    def plan(*walls: tuple[float, float]) -> object:
+        """Eight routers in a 100 x 10 m hall with walls at x = 50 over the y spans given."""
+        solids = tuple(
+            Solid(shapely.box(49.9, y0, 50.1, y1), "wall", None, k)
+            for k, (y0, y1) in enumerate(walls)
+        )
+        hall = MapModel(
+            "hall", shapely.box(0, 0, 100, 10), solids, (1.0, 5.0), shapely.box(1, 3, 4, 7)
+        )
+        return tool.place(hall, World(sc, hall).channel, 8, s_a, sc.radio.mean_range_m)
+
+    sealed = plan((0.0, 10.0))
+    assert len(sealed.positions) == 8 and (sealed.positions[:, 0] < 49.9).all()
+    assert sealed.coverage[-1] < 0.75  # discs from the near half reach 20 m past the wall
+    door = plan((0.0, 4.0), (6.0, 10.0))  # a 2 m door: the far half is reached, and covered
+    assert (door.positions[:, 0] > 50.1).any() and door.coverage[-1] > 0.95
 
 
 @pytest.mark.e2e

@@ -12,8 +12,9 @@ the target asks for links weaker than the rule keeps, or for a cleverer plan tha
 The metric is the suite's: the union of range discs (``RadioConfig.mean_range_m``) clipped to
 the building's boundary, as a share of its area, on a 1 m grid (``--metric signal``: the cells
 where the mean channel from a router reaches the receiver's sensitivity, as the suite's signal
-coverage). Routers stand on free cells at least 0.2 m (the robot's radius) from every solid; the
-ground station's coverage counts, as it does in a run.
+coverage). Routers stand on free cells at least 0.2 m (the robot's radius) from every solid, in
+the part of the free space a robot can drive to from the spawn; the ground station's coverage
+counts, as it does in a run.
 
     python tools/planned_placement.py --map office [--link sa|floor|DBM] [--robots 20]
     python tools/planned_placement.py --generated 101-120 --json out.json [--png DIR]
@@ -64,6 +65,22 @@ class Placement:
         return next((k + 1 for k, c in enumerate(self.coverage) if c >= final), 0)
 
 
+def reachable_space(world_map: MapModel, clearance_m: float) -> shapely.Geometry:
+    """Where a robot of radius ``clearance_m`` can drive from the spawn: the part of the free
+    space (the boundary less the solids grown by the radius) that the spawn opens onto.
+
+    A room with no door wide enough is free space no robot reaches; the planner must not stand
+    a router in it.
+    """
+    solids = shapely.union_all([s.footprint for s in world_map.solids])
+    space = shapely.difference(world_map.boundary, shapely.buffer(solids, clearance_m))
+    parts = shapely.get_parts(space)
+    overlap = shapely.area(shapely.intersection(parts, world_map.spawn))
+    if not parts.size or overlap.max() <= 0.0:
+        raise ValueError(f"map {world_map.name!r}: the spawn opens onto no free space")
+    return parts[int(np.argmax(overlap))]
+
+
 def place(
     world_map: MapModel,
     channel: Channel,
@@ -84,8 +101,7 @@ def place(
         raise ValueError(f"map {world_map.name!r} has no boundary: coverage has no denominator")
     x, y, inside = grid_points(boundary, np.zeros((0, 2)), 0.0, step_m)
     gx, gy = np.meshgrid(x, y)
-    solids = shapely.union_all([s.footprint for s in world_map.solids])
-    free = inside & ~shapely.dwithin(solids, shapely.points(gx, gy), clearance_m)
+    free = inside & shapely.contains_xy(reachable_space(world_map, clearance_m), gx, gy)
     cand = np.flatnonzero(free.ravel())
     cand_xy = np.column_stack([gx.ravel()[cand], gy.ravel()[cand]])
     cells = np.flatnonzero(inside.ravel())
