@@ -326,8 +326,8 @@ class ControllerConfig(_Frozen):
     anchor_follow_newest: bool = Field(
         False,
         description="anchored, with anchor_aggregate_to_lower: eq. 2 pulls towards the newest "
-        "lower id heard at the link floor alone, so a robot settles beyond the router placed "
-        "just before it (agent/chain.py)",
+        "lower id whose link level (agent/reception.py) is at the link floor alone, so a robot "
+        "settles beyond the router placed just before it (agent/chain.py)",
     )
     anchor_leaf_explore: bool = Field(
         False,
