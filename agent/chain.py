@@ -20,8 +20,9 @@ base stopped as soon as both were within S_a, behind them, not past them (office
 
 "Heard at the link floor" is read from the link's level (:mod:`agent.reception`), not its
 smoothed RSSI: near the floor only the readings above sensitivity arrive, so a neighbour heard on
-one tick in ten still reads about 1 dB above it, and a robot was drawn towards a router it could
-barely hear, often behind walls.
+one tick in ten still reads about 1 dB above it, and its filter restarts each time it drops out
+(session 20). Read from the RSSI, 11 % of the rule's choices on a tuning floor were such links,
+with a median bearing error of 89°: eq. 2 pulled the robot in a random direction (session 21).
 
 Reads: the smoothed RSSI and bearings of the neighbours, the lower ids' link levels
 (:class:`agent.anchoring.Anchoring`), its own id, the link floor.
