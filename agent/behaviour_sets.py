@@ -230,7 +230,7 @@ class BehaviourSets:
         """Aggregation's neighbours: all, the lower ids, or the newest lower id at the floor."""
         below = self._aggregate_below
         if below is not None and self._newest_floor is not None:
-            return newest_lower(neighbours, below, self._newest_floor, inputs.levels)
+            return newest_lower(neighbours, below, self._newest_floor, inputs.levels or {})
         return _below(neighbours, below)
 
     def _bs2(self, inputs: Inputs) -> Decision:

@@ -31,18 +31,15 @@ Reads: the smoothed RSSI and bearings of the neighbours, the lower ids' link lev
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from math import inf
 
 from agent.behaviours import Neighbour
 
 
 def newest_lower(
-    neighbours: Sequence[Neighbour],
-    robot_id: int,
-    floor_dbm: float,
-    levels: Mapping[int, float] | None = None,
+    neighbours: Sequence[Neighbour], robot_id: int, floor_dbm: float, levels: Mapping[int, float]
 ) -> list[Neighbour]:
     """The highest id below ``robot_id`` whose link level is at or above the floor, as a list of
-    one (or none); without ``levels``, the smoothed RSSI is the level."""
-    lv = levels or {}
-    heard = [n for n in neighbours if n.id < robot_id and lv.get(n.id, n.rssi) >= floor_dbm]
+    one (or none)."""
+    heard = [n for n in neighbours if n.id < robot_id and levels.get(n.id, -inf) >= floor_dbm]
     return [max(heard, key=lambda n: n.id)] if heard else []
