@@ -38,6 +38,7 @@ wall-following ones.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from math import radians
 from typing import NamedTuple
 
 import numpy as np
@@ -49,6 +50,7 @@ from agent.behaviours import (
     DETOUR,
     DISPERSION,
     HOMING,
+    PASSING,
     RANDOM_WALK,
     STOP,
     WALL_FOLLOWING,
@@ -63,6 +65,7 @@ from agent.behaviours.random_walk import RandomWalk
 from agent.behaviours.wall_following import WallFollower
 from agent.chain import newest_lower
 from agent.neighbours import Ranked
+from agent.passing import pass_newest
 from agent.settling import Settling
 from common.scenario import ControllerConfig
 
@@ -87,6 +90,7 @@ class Inputs(NamedTuple):
     home: Vector | None = None  # the tether's way back (agent/tether.py), when homing
     detour: bool = False  # a blocked retreat follows the wall instead (agent/detour.py)
     levels: Mapping[int, float] | None = None  # lower ids' link levels (agent/anchoring.py)
+    pose: tuple[float, float, float] | None = None  # odometry since the start (agent/passing.py)
 
 
 class Decision(NamedTuple):
@@ -132,6 +136,9 @@ class BehaviourSets:
         self._newest_floor = (
             link_floor_dbm(config) if anchored and config.anchor_follow_newest else None
         )
+        # past the newest lower id when it lies in this cone outwards (agent/passing.py)
+        cone = config.anchor_pass_cone_deg
+        self._pass_cone = None if cone is None or self._newest_floor is None else radians(cone)
         self.s_a, self.s_d, self.s_rw = config.thresholds_dbm()
         self.settling = Settling(self.s_a, self.s_d, config.rest_hysteresis_db)
         self.random_walk = RandomWalk(config.random_walk_duration_s, rng)
@@ -207,7 +214,9 @@ class BehaviourSets:
             c, rule, sat = cfg.c, cfg.closest_rule, cfg.force_saturation_db
             s_a, s_d = self.settling.thresholds()
             towards = self._towards(neighbours, inputs)
-            name, force = AGGREGATION, aggregation(towards, s_a, cfg.m_a, c, rule, sat)
+            name, force = PASSING, self._passing(towards, inputs)
+            if force is None:
+                name, force = AGGREGATION, aggregation(towards, s_a, cfg.m_a, c, rule, sat)
             if force is None:
                 away = _below(neighbours, self._disperse_below)
                 name, force = DISPERSION, dispersion(away, s_d, cfg.m_d, c, rule, sat)
@@ -232,6 +241,12 @@ class BehaviourSets:
         if below is not None and self._newest_floor is not None:
             return newest_lower(neighbours, below, self._newest_floor, inputs.levels or {})
         return _below(neighbours, below)
+
+    def _passing(self, towards: Sequence[Neighbour], inputs: Inputs) -> Vector | None:
+        """Past the newest lower id while it lies ahead, outwards (agent/passing.py)."""
+        if self._pass_cone is None or not towards or inputs.pose is None:
+            return None
+        return pass_newest(inputs.pose, towards[0], self._pass_cone)
 
     def _bs2(self, inputs: Inputs) -> Decision:
         follow = self.wall_follower.step(inputs.proximity, inputs.dtheta)

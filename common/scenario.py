@@ -329,6 +329,15 @@ class ControllerConfig(_Frozen):
         "lower id whose link level (agent/reception.py) is at the link floor alone, so a robot "
         "settles beyond the router placed just before it (agent/chain.py)",
     )
+    anchor_pass_cone_deg: float | None = Field(
+        None,
+        gt=0,
+        le=90,
+        description="anchored, with anchor_follow_newest: a robot whose newest lower id lies "
+        "within this many degrees of the direction away from its own start point (odometry) "
+        "drives past it, so the chain grows outwards instead of folding back "
+        "(agent/passing.py; None: off)",
+    )
     anchor_leaf_explore: bool = Field(
         False,
         description="anchored: a robot at rest that hears no higher id at or above the link "
@@ -383,6 +392,15 @@ class ControllerConfig(_Frozen):
                 "bearing_lower_ids_only needs exploration = 'anchored' with "
                 "anchor_disperse_from_lower and anchor_aggregate_to_lower: otherwise the "
                 "forces read the bearings of higher ids too"
+            )
+        if self.anchor_pass_cone_deg is not None and not (
+            self.exploration == "anchored"
+            and self.anchor_aggregate_to_lower
+            and self.anchor_follow_newest
+        ):
+            raise ValueError(
+                "anchor_pass_cone_deg needs exploration = 'anchored' with "
+                "anchor_aggregate_to_lower and anchor_follow_newest: it reads the newest lower id"
             )
         lo, hi = self.wall_follow_turn_deg
         if not 0 <= lo <= hi <= 180:

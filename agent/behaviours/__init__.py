@@ -19,6 +19,7 @@ AGGREGATION = "aggregation"
 WALL_FOLLOWING = "wall-following"
 HOMING = "homing"  # beyond the paper: agent/behaviours/homing.py
 DETOUR = "detour"  # beyond the paper: wall-following round a blocked retreat (agent/detour.py)
+PASSING = "passing"  # beyond the paper: past the newest lower id, outwards (agent/passing.py)
 STOP = "stop"  # BS1 with no behaviour active: the robot rests by choice
 
 
