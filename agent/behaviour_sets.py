@@ -91,6 +91,7 @@ class Inputs(NamedTuple):
     detour: bool = False  # a blocked retreat follows the wall instead (agent/detour.py)
     levels: Mapping[int, float] | None = None  # lower ids' link levels (agent/anchoring.py)
     pose: tuple[float, float, float] | None = None  # odometry since the start (agent/passing.py)
+    leaf: bool = False  # no higher id heard at the link floor: nobody's anchor (agent/leaf.py)
 
 
 class Decision(NamedTuple):
@@ -243,8 +244,8 @@ class BehaviourSets:
         return _below(neighbours, below)
 
     def _passing(self, towards: Sequence[Neighbour], inputs: Inputs) -> Vector | None:
-        """Past the newest lower id while it lies ahead, outwards (agent/passing.py)."""
-        if self._pass_cone is None or not towards or inputs.pose is None:
+        """Past the newest lower id while it lies ahead, outwards, if a leaf (agent/passing.py)."""
+        if self._pass_cone is None or not towards or inputs.pose is None or not inputs.leaf:
             return None
         return pass_newest(inputs.pose, towards[0], self._pass_cone)
 

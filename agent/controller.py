@@ -67,9 +67,9 @@ class Controller:
         # with anchor_follow_newest, whose link levels pick the newest (agent/chain.py)
         newest = config.anchor_follow_newest
         self._levels_of = mode if isinstance(mode, Anchoring) and newest else None
-        # with anchor_pass_cone_deg as well, whose odometry pose points outwards (agent/passing.py)
+        # with anchor_pass_cone_deg as well, whose pose and leaf verdict count (agent/passing.py)
         passing = newest and config.anchor_pass_cone_deg is not None
-        self._pose_of = mode.trail if isinstance(mode, Anchoring) and passing else None
+        self._passing_of = mode if isinstance(mode, Anchoring) and passing else None
         self._lower_only = config.bearing_lower_ids_only
         self._heading = 0.0
         self._set = BS1
@@ -133,6 +133,7 @@ class Controller:
         if chosen == BS2 and self._set != BS2:
             tether.start_episode(smoothed)
         home = tether.direction(neighbours)
+        passing = self._passing_of
         inputs = _tuple_new(  # Inputs(...) without its Python-level __new__: the same tuple
             Inputs,
             (
@@ -146,7 +147,8 @@ class Controller:
                 home,
                 tether.detouring,
                 self._levels_of.levels if self._levels_of is not None else None,
-                (trail.x, trail.y, trail.theta) if (trail := self._pose_of) is not None else None,
+                passing.trail.pose if passing is not None else None,
+                passing is not None and passing.leaf,
             ),
         )
         if chosen != self._set:

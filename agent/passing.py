@@ -1,10 +1,11 @@
 """Pass the newest (beyond the paper, ``anchored`` mode, ``anchor_pass_cone_deg``).
 
-Rule. With ``anchor_follow_newest``, a robot in BS1 whose newest lower id (:mod:`agent.chain`)
-lies ahead of it outwards, that is within the cone's half-angle of the direction away from the
-robot's own start point (dead reckoning), drives towards it at full speed whatever its RSSI,
-until it has passed it and the newest lies outside the cone. This ranks above aggregation and
-dispersion; once past, eq. 2 and eq. 1 hold the robot in the S_a..S_d band on the far side.
+Rule. With ``anchor_follow_newest``, a robot in BS1 that is a leaf (no higher id heard at the
+link floor, :mod:`agent.leaf`) and whose newest lower id (:mod:`agent.chain`) lies ahead of it
+outwards, that is within the cone's half-angle of the direction away from the robot's own start
+point (dead reckoning), drives towards it at full speed whatever its RSSI, until it has passed
+it and the newest lies outside the cone. This ranks above aggregation and dispersion; once
+past, eq. 2 and eq. 1 hold the robot in the S_a..S_d band on the far side.
 
 Why: eq. 2 pulls a robot towards its newest lower id only while that link is weaker than S_a,
 so a robot coming from the base stops as soon as the link reaches S_a, on the base side of it:
@@ -14,9 +15,15 @@ sessions 17 and 19). The disc metric's radius is the radio's range (20 m in the 
 router beside another covers little new floor; one past it does. Without a map, "past" is
 "further from where I started": the spawn is by the base.
 
-Reads: the anchoring's dead-reckoned pose (:class:`agent.behaviours.homing.Trail`) and the
-newest lower id's estimated bearing. Odometry drifts metres over a run; the direction it gives
-is still outwards over the tens of metres that matter.
+Only a leaf: a router that higher ids may anchor to holds, since driving off at full speed cuts
+its dependants off. Without that condition, office seed 1 and floor 101 were connected only
+0.775 of the time (5 of 20 routers cut off for hundreds of seconds late in the run;
+docs/results.md, session 22).
+
+Reads: the anchoring's leaf verdict and dead-reckoned pose
+(:class:`agent.behaviours.homing.Trail`), and the newest lower id's estimated bearing. Odometry
+drifts metres over a run; the direction it gives is still outwards over the tens of metres
+that matter.
 """
 
 from __future__ import annotations

@@ -333,10 +333,10 @@ class ControllerConfig(_Frozen):
         None,
         gt=0,
         le=90,
-        description="anchored, with anchor_follow_newest: a robot whose newest lower id lies "
-        "within this many degrees of the direction away from its own start point (odometry) "
-        "drives past it, so the chain grows outwards instead of folding back "
-        "(agent/passing.py; None: off)",
+        description="anchored, with anchor_follow_newest: a leaf (no higher id heard at the "
+        "link floor) whose newest lower id lies within this many degrees of the direction away "
+        "from its own start point (odometry) drives past it, so the chain grows outwards "
+        "instead of folding back (agent/passing.py; None: off)",
     )
     anchor_leaf_explore: bool = Field(
         False,

@@ -1,4 +1,4 @@
-"""Pass the newest (agent/passing.py): a robot drives past its newest lower id when that id lies
+"""Pass the newest (agent/passing.py): a leaf drives past its newest lower id when that id lies
 ahead of it, away from its start; the rule on hand-made poses and bearings, then in the
 controller with exact oracle bearings."""
 
@@ -85,8 +85,11 @@ def test_a_robot_behind_its_newest_drives_past_it_and_one_beyond_it_rests() -> N
     assert _behaviour(cfg, heard, behind) == "stop"  # past all of them: it rests
     assert _behaviour(cfg, heard, behind | {4: 0.2}) == "passing"  # 4 ahead: on past it
     assert _behaviour(cfg, heard, behind | {3: 0.2}) == "stop"  # 3 is not the newest
-    # a higher id ahead is nobody this robot anchors to
-    assert _behaviour(cfg, heard | {7: rest}, behind | {7: 0.0}) == "stop"
+    # robot 7 heard at the floor may anchor to this one: it is not a leaf, so it holds
+    floor = NominalRadio(p0_dbm=cfg.p0_dbm).threshold(cfg.anchor_link_m)
+    assert _behaviour(cfg, heard | {7: floor + 0.5}, behind | {4: 0.2, 7: 2.0}) == "stop"
+    # robot 7 heard below the floor is nobody's link: this one is still a leaf, and passes
+    assert _behaviour(cfg, heard | {7: floor - 0.5}, behind | {4: 0.2, 7: 2.0}) == "passing"
     # off (the default), the robot behind its newest rests where eq. 2 let it stop
     assert _behaviour(_config(None), heard, behind | {4: 0.2}) == "stop"
 

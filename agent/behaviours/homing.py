@@ -46,6 +46,11 @@ class Trail:
     def __len__(self) -> int:
         return len(self._crumbs)
 
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        """(x, y, theta) since :meth:`clear`, in the frame of the start."""
+        return (self.x, self.y, self.theta)
+
     def move(self, dx: float, dy: float, dtheta: float) -> None:
         """Integrate one odometry increment; drop a breadcrumb every SPACING_M."""
         c, s = math.cos(self.theta), math.sin(self.theta)
