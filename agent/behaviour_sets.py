@@ -215,7 +215,8 @@ class BehaviourSets:
             c, rule, sat = cfg.c, cfg.closest_rule, cfg.force_saturation_db
             s_a, s_d = self.settling.thresholds()
             towards = self._towards(neighbours, inputs)
-            name, force = PASSING, self._passing(towards, inputs)
+            force = None if self._pass_cone is None else self._passing(towards, inputs)
+            name = PASSING
             if force is None:
                 name, force = AGGREGATION, aggregation(towards, s_a, cfg.m_a, c, rule, sat)
             if force is None:
@@ -245,7 +246,8 @@ class BehaviourSets:
 
     def _passing(self, towards: Sequence[Neighbour], inputs: Inputs) -> Vector | None:
         """Past the newest lower id while it lies ahead, outwards, if a leaf (agent/passing.py)."""
-        if self._pass_cone is None or not towards or inputs.pose is None or not inputs.leaf:
+        assert self._pass_cone is not None
+        if not towards or inputs.pose is None or not inputs.leaf:
             return None
         return pass_newest(inputs.pose, towards[0], self._pass_cone)
 
