@@ -28,9 +28,10 @@ that matter.
 
 from __future__ import annotations
 
-from math import atan2, cos, hypot, pi, sin
+from math import atan2, cos, hypot, sin
 
 from agent.behaviours import Neighbour, Vector
+from agent.behaviours.random_walk import wrap
 
 # nearer the start than this, "away from the start" has no direction worth driving
 MIN_OFFSET_M = 0.5
@@ -53,7 +54,6 @@ def pass_newest(
     out = outward_bearing(pose)
     if out is None:
         return None
-    off = (newest.bearing - out + pi) % (2.0 * pi) - pi
-    if abs(off) >= cone_rad:
+    if abs(wrap(newest.bearing - out)) >= cone_rad:
         return None
     return _tuple_new(Vector, (cos(newest.bearing), sin(newest.bearing), 1.0))
