@@ -23,9 +23,10 @@ def resolve(
     """Options (+ ``extra`` dotted scenario overrides, an experiment's) -> a validated run."""
     try:
         given = {k: v for k, v in opts.overrides().items() if v is not None}
-        sc = scen.load(opts.scenario).with_overrides(**{**(extra or {}), **given})
-        if opts.radio is not None:
+        sc = scen.load(opts.scenario)
+        if opts.radio is not None:  # first: the keys given go on top of the preset's
             sc = scen.with_radio(sc, opts.radio)
+        sc = sc.with_overrides(**{**(extra or {}), **given})
         if opts.base is not None or opts.spawn is not None:
             world_map = load_rosmap(sc.map, opts.base, opts.spawn)
         else:

@@ -82,3 +82,13 @@ def test_resolve_applies_the_options_over_extra_overrides() -> None:
     assert (sc.controller.c, sc.seed, sc.max_time_s) == (2, 5, 9.0)
     assert sc.radio.shadowing_sigma_db == 1.5
     assert [(f.robot_id, f.t) for f in failures] == [(2, 1.0)]
+
+
+def test_keys_given_with_a_radio_preset_go_on_top_of_the_preset() -> None:
+    """`--radio` then `--set` of a key the preset also sets: the key given wins (it was lost)."""
+    opts = RunOptions(scenario="office", radio="measured-office")
+    extra = {"controller.aggregation_dbm": -80.0, "radio.static_sigma_db": 3.0}
+    sc, _, _ = resolve(opts, extra)
+    assert sc.radio.preset == "measured-office" and sc.radio.path_loss_exponent == 3.45
+    assert sc.controller.aggregation_dbm == -80.0 and sc.radio.static_sigma_db == 3.0
+    assert sc.controller.dispersion_dbm == -73.0  # the preset's, where nothing was given
