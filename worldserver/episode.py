@@ -12,6 +12,7 @@ mid-run can be restarted from its last checkpoint instead of from tick 0.
 
 from __future__ import annotations
 
+import bisect
 import re
 from dataclasses import dataclass, field
 from typing import Any
@@ -181,7 +182,9 @@ class Episode:
         t = self.world.t
         if t < max(sc.min_time_s, sc.settle_window_s):
             return False
-        window = [s for s in self.samples if s.t >= t - sc.settle_window_s]
+        # samples are in time order: bisect, not a scan of the whole run every second
+        start = bisect.bisect_left(self.samples, t - sc.settle_window_s, key=lambda s: s.t)
+        window = self.samples[start:]
         cover = [s.coverage_m2 for s in window]
         connected = {s.connected_fraction for s in window}
         top = max(cover)
