@@ -86,7 +86,7 @@ def make_estimator(
     return ParticleBearings(
         particles=config.particles,
         rssi_sigma_db=config.rssi_sigma_db,
-        radio=NominalRadio(p0_dbm=config.p0_dbm),
+        radio=NominalRadio(p0_dbm=config.p0_dbm, exponent=config.pf_path_loss_exponent),
         process_noise_m=config.max_speed_mps * dt,
         rng=rng,
         kernel=config.pf_kernel,

@@ -209,6 +209,13 @@ class ControllerConfig(_Frozen):
     rssi_sigma_db: float = Field(
         3.0, gt=0, le=30, description="RSSI noise the particle filter assumes"
     )
+    pf_path_loss_exponent: float = Field(
+        FREE_SPACE_EXPONENT,
+        ge=1.0,
+        le=6.0,
+        description="the log-distance exponent the particle filter assumes (2: free space, the "
+        "paper); a building's is 3-4. The thresholds' metres stay free-space-equivalent",
+    )
     rssi_smoothing: float = Field(0.2, gt=0, le=1, description="EMA weight of a new RSSI reading")
     m_d: float = Field(1.0, gt=0, description="eq. 1 gain")
     m_a: float = Field(1.0, gt=0, description="eq. 2 gain")

@@ -41,10 +41,12 @@ def _drive(
     seed: int,
     with_truth: bool = False,
     unheard: range = range(0),
+    channel: NominalRadio = RADIO,
 ) -> list[dict[int, float]]:
     """Drive a robot along a wandering path; return the bearing error per step per neighbour.
 
     During the steps in ``unheard`` no neighbour is heard (nor present): a dropout.
+    ``channel``: the log-distance curve the RSSI is drawn from (default: the filter's own).
     """
     rng = np.random.default_rng(seed)
     x, y, th = 0.0, 0.0, 0.0
@@ -66,7 +68,7 @@ def _drive(
         truth: dict[int, float] = {}
         for nid, (nx, ny) in neighbours.items():
             d = math.hypot(nx - x, ny - y)
-            rssi[nid] = float(RADIO.rssi(d)) + float(rng.normal(0, 2.0))
+            rssi[nid] = float(channel.rssi(d)) + float(rng.normal(0, 2.0))
             truth[nid] = _wrap(math.atan2(ny - y, nx - x) - th)
         obs = Observation(
             tick=k,
@@ -129,6 +131,27 @@ def test_pf_memory_drops_a_filter_after_its_ticks() -> None:
     assert np.abs(pf.positions[0] - cloud).max() < 3 * 0.5 * DT  # predicted, not re-drawn
     pf.update(Observation(4, 0.4, (0.0, 0.0, 0.0), (), 2.0, False, {2: -60.0}), [2])
     assert pf.ids == [2]
+
+
+BUILDING = NominalRadio(p0_dbm=-40.0, exponent=3.45)  # measured-office's fitted exponent
+
+
+def test_pf_assuming_the_buildings_exponent_tracks_better_than_free_space() -> None:
+    """In a channel of exponent 3.45 a filter that assumes 2 puts a neighbour at 7 m some 20 m
+    away, where the robot's motion barely turns it; with `pf_path_loss_exponent` = 3.45 the
+    six drives converge (median error 2-10 degrees over the last 100 steps, against 9-43)."""
+    neighbours = {0: (6.0, 3.0), 4: (-5.0, 8.0)}
+    medians: dict[str, list[float]] = {"matched": [], "free space": []}
+    for seed in range(1, 7):
+        config = ControllerConfig(p0_dbm=-40.0, pf_path_loss_exponent=BUILDING.exponent)
+        matched = make_estimator(config, np.random.default_rng(seed), DT)
+        assert isinstance(matched, ParticleBearings) and matched._radio == BUILDING
+        for name, pf in (("matched", matched), ("free space", _pf(seed))):
+            errors = _drive(pf, neighbours, steps=300, seed=seed, channel=BUILDING)
+            last = [math.degrees(e[n]) for e in errors[-100:] for n in e]
+            medians[name].append(float(np.median(last)))
+    assert max(medians["matched"]) < 15.0, medians
+    assert np.mean(medians["free space"]) > 2.0 * np.mean(medians["matched"]), medians
 
 
 def test_pf_ring_initialisation_at_the_nominal_distance() -> None:
