@@ -409,10 +409,10 @@ def _zenoh_args(
 ) -> list[str]:
     """`relayswarm run` arguments: the options as flags, any other override in a file."""
     opts, over = run_options(cond, seed, max_time, radio)
-    if over:
-        from common import scenario as scen
+    if over:  # the file carries the preset too, so `run --radio` finds it there and keeps it
+        from relayswarm.runconfig import scenario_of
 
-        sc = scen.load(opts.scenario).with_overrides(**over)
+        sc = scenario_of(RunOptions(scenario=opts.scenario, radio=opts.radio), over)
         path = out / "scenario.toml"
         path.write_text(scenario_toml(sc.model_dump()))
         opts = dataclasses.replace(opts, scenario=str(path))

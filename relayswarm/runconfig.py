@@ -17,16 +17,25 @@ from worldserver.episode import FailSpec, parse_fail
 from worldserver.maps import MapError, MapModel, load_map, load_rosmap
 
 
+def scenario_of(opts: RunOptions, extra: Mapping[str, Any] | None = None) -> Scenario:
+    """The scenario, its ``--radio`` preset, then ``extra`` and the options on top of both.
+
+    The preset goes first: it replaces the radio table and the controller thresholds, so a key
+    given for either (a ``--set``) would otherwise be lost. Raises ScenarioError.
+    """
+    given = {k: v for k, v in opts.overrides().items() if v is not None}
+    sc = scen.load(opts.scenario)
+    if opts.radio is not None:
+        sc = scen.with_radio(sc, opts.radio)
+    return sc.with_overrides(**{**(extra or {}), **given})
+
+
 def resolve(
     opts: RunOptions, extra: Mapping[str, Any] | None = None
 ) -> tuple[Scenario, MapModel, list[FailSpec]]:
     """Options (+ ``extra`` dotted scenario overrides, an experiment's) -> a validated run."""
     try:
-        given = {k: v for k, v in opts.overrides().items() if v is not None}
-        sc = scen.load(opts.scenario)
-        if opts.radio is not None:  # first: the keys given go on top of the preset's
-            sc = scen.with_radio(sc, opts.radio)
-        sc = sc.with_overrides(**{**(extra or {}), **given})
+        sc = scenario_of(opts, extra)
         if opts.base is not None or opts.spawn is not None:
             world_map = load_rosmap(sc.map, opts.base, opts.spawn)
         else:
@@ -37,4 +46,4 @@ def resolve(
     return sc, world_map, failures
 
 
-__all__ = ["FailSpec", "RunOptions", "UsageError", "parse_fail", "resolve"]
+__all__ = ["FailSpec", "RunOptions", "UsageError", "parse_fail", "resolve", "scenario_of"]

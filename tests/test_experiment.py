@@ -12,7 +12,17 @@ from typing import Any
 import pytest
 
 from common import scenario
-from relayswarm.experiment import SUITES, _finished, _run_key, _slug, _zenoh_args, run_one
+from relayswarm.experiment import (
+    SUITES,
+    _finished,
+    _run_key,
+    _slug,
+    _zenoh_args,
+    run_one,
+    with_overrides,
+)
+from relayswarm.options import RunOptions
+from relayswarm.runconfig import resolve
 from tests.conftest import relayswarm
 
 PNG = b"\x89PNG"
@@ -154,6 +164,20 @@ def test_zenoh_overrides_go_through_a_scenario_file(tmp_path: Path) -> None:
     paper = next(c for c in SUITES["paper"] if c.name == "open c=3")
     args = _zenoh_args(paper, 1, None, tmp_path)  # the paper's conditions keep their flags
     assert args[args.index("--scenario") + 1] == "open" and "--c" in args
+
+
+def test_zenoh_runs_keep_a_key_set_with_a_radio_preset(tmp_path: Path) -> None:
+    """`--set controller.aggregation_dbm=-82` on a measured-office condition: the file and the
+    `run --radio` that reads it both keep -82 (the preset used to overwrite it)."""
+    cond = next(c for c in SUITES["connectivity"] if c.name == "office anchored measured-office")
+    (cond,) = with_overrides([cond], {"controller.aggregation_dbm": -82.0})
+    args = _zenoh_args(cond, 1, 30.0, tmp_path)
+    radio = args[args.index("--radio") + 1]
+    assert radio == "measured-office"
+    opts = RunOptions(scenario=args[args.index("--scenario") + 1], radio=radio)
+    sc, _, _ = resolve(opts)
+    assert sc.radio.preset == "measured-office" and sc.controller.aggregation_dbm == -82.0
+    assert sc.controller.dispersion_dbm == -73.0
 
 
 @pytest.mark.e2e
