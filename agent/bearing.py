@@ -60,6 +60,7 @@ from typing import Protocol
 
 import numpy as np
 
+from agent.inward import InwardBearings
 from common.messages import Observation
 from common.radio import NominalRadio
 from common.scenario import ControllerConfig
@@ -80,7 +81,9 @@ class BearingEstimator(Protocol):
 def make_estimator(
     config: ControllerConfig, rng: np.random.Generator, dt: float
 ) -> BearingEstimator:
-    """The estimator ``config.bearing`` names."""
+    """The estimator ``config.bearing`` names (none with ``anchor_inward_bearings``)."""
+    if config.anchor_inward_bearings:
+        return InwardBearings()
     if config.bearing == "oracle":
         return OracleBearings(config.oracle_noise_deg, rng)
     return ParticleBearings(

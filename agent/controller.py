@@ -6,7 +6,8 @@ give the same commands, in any process, on any transport. One step:
 
 1. integrate the odometry heading (random-walk holds a direction in that frame);
 2. smooth RSSI and forget quiet neighbours (:mod:`agent.neighbours`);
-3. estimate bearings (:mod:`agent.bearing`, ``pf`` or ``oracle``), of the K strongest
+3. estimate bearings (:mod:`agent.bearing`, ``pf`` or ``oracle``; with
+   ``anchor_inward_bearings``, towards the robot's start, :mod:`agent.inward`), of the K strongest
    neighbours only when ``bearing_max_neighbours`` = K is set (:func:`agent.neighbours.attended`),
    and of lower ids only with ``bearing_lower_ids_only`` (the anchored forces read no others);
 4. judge the previous command with this odometry and update acquiescence

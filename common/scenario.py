@@ -345,6 +345,14 @@ class ControllerConfig(_Frozen):
         "from its own start point (odometry) drives past it, so the chain grows outwards "
         "instead of folding back (agent/passing.py; None: off)",
     )
+    anchor_inward_bearings: bool = Field(
+        False,
+        description="anchored, with anchor_disperse_from_lower and anchor_aggregate_to_lower: "
+        "each lower id is taken to lie towards the robot's own start point (odometry), not "
+        "where the particle filter puts it, so eq. 1 pushes outwards and eq. 2 pulls back; no "
+        "filter runs. For channels with static shadowing, where the filter's bearings are near "
+        "random (agent/inward.py)",
+    )
     anchor_leaf_explore: bool = Field(
         False,
         description="anchored: a robot at rest that hears no higher id at or above the link "
@@ -408,6 +416,21 @@ class ControllerConfig(_Frozen):
             raise ValueError(
                 "anchor_pass_cone_deg needs exploration = 'anchored' with "
                 "anchor_aggregate_to_lower and anchor_follow_newest: it reads the newest lower id"
+            )
+        if self.anchor_inward_bearings and not (
+            self.exploration == "anchored"
+            and self.anchor_disperse_from_lower
+            and self.anchor_aggregate_to_lower
+        ):
+            raise ValueError(
+                "anchor_inward_bearings needs exploration = 'anchored' with "
+                "anchor_disperse_from_lower and anchor_aggregate_to_lower: only lower ids lie "
+                "towards the start"
+            )
+        if self.anchor_inward_bearings and self.anchor_pass_cone_deg is not None:
+            raise ValueError(
+                "anchor_pass_cone_deg cannot go with anchor_inward_bearings: the newest lower id "
+                "would always lie behind, never in the cone outwards"
             )
         lo, hi = self.wall_follow_turn_deg
         if not 0 <= lo <= hi <= 180:
