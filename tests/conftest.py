@@ -15,6 +15,14 @@ from typing import Any
 import psutil
 import pytest
 
+# numpy picks its exp/log/sin kernels by CPU at import, and its AVX-512 ones round differently
+# from the AVX2 ones: the controller streams recorded on an AVX2 machine
+# (tests/test_recorded_streams.py) replay bit for bit only with the same kernels. Pinned here,
+# before anything imports numpy, for this process and every process a test starts; names a CPU
+# lacks are ignored.
+NUMPY_KERNELS_PINNED = "X86_V4 AVX512_ICL AVX512_SPR"
+os.environ.setdefault("NPY_DISABLE_CPU_FEATURES", NUMPY_KERNELS_PINNED)
+
 CLI = [sys.executable, "-m", "relayswarm"]
 
 

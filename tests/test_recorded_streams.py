@@ -23,6 +23,17 @@ STREAMS = Path(__file__).parent / "fixtures" / "streams"
 sys.path.insert(0, str(STREAMS))
 from record import digest  # noqa: E402
 
+AVX512 = ("X86_V4", "AVX512_ICL", "AVX512_SPR")  # numpy's dispatch targets beyond AVX2
+
+
+def test_numpy_runs_the_kernels_the_streams_were_recorded_with() -> None:
+    # the recording is of AVX2 arithmetic; tests/conftest.py pins numpy to it before import
+    from numpy._core._multiarray_umath import __cpu_features__
+
+    on = [f for f in AVX512 if __cpu_features__.get(f)]
+    assert not on, f"numpy dispatches {on}: set NPY_DISABLE_CPU_FEATURES before numpy's import"
+
+
 RECORDED = msgpack.unpackb(
     gzip.decompress((STREAMS / "controller_streams.msgpack.gz").read_bytes()),
     strict_map_key=False,
