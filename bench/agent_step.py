@@ -8,6 +8,9 @@ The "K = 12" rows cap the attended neighbours (``controller.bearing_max_neighbou
 bench/lockstep.py does for N >= 50): 99 neighbours is a robot in a bunched crowd of 100.
 ``pf-numba`` is the particle filter with ``controller.pf_kernel = "numba"`` (keys
 ``pf_numba_*``; its kernels are loaded, or compiled, before the timing starts).
+``anchored-pf-numba`` and ``anchored-inward`` are the anchored line of docs/results.md (session
+21's keys, ANCHORED below) with the numba filter and with ``anchor_inward_bearings`` (no filter);
+the benchmark robot's id is above every neighbour's, so all of them are its lower ids.
 
 ``--gap-ms G`` sleeps G ms before each timed step, as a robot's process waits between ticks
 (a 20-robot lockstep run ticks every 12-15 ms): the step then starts with cold caches, which on
@@ -29,7 +32,16 @@ from common.messages import Observation
 
 NEIGHBOURS = (1, 5, 20, 50, 99)
 CAPPED = ((99, 12),)  # (neighbours, K)
-BEARINGS = ("pf", "oracle", "pf-numba")
+BEARINGS = ("pf", "oracle", "pf-numba", "anchored-pf-numba", "anchored-inward")
+ANCHORED = {  # session 21's line (docs/results.md)
+    "controller.exploration": "anchored",
+    "controller.anchor_disperse_from_lower": True,
+    "controller.anchor_aggregate_to_lower": True,
+    "controller.c": 2,
+    "controller.anchor_retreat_speed": 0.5,
+    "controller.rest_hysteresis_db": 2.0,
+    "controller.anchor_follow_newest": True,
+}
 
 
 def observations(k: int, n: int, seed: int = 0) -> list[Observation]:
@@ -51,12 +63,15 @@ def observations(k: int, n: int, seed: int = 0) -> list[Observation]:
 def bench(
     bearing: str, k: int, repeats: int, cap: int | None = None, gap_s: float = 0.0
 ) -> np.ndarray:
-    kernel = "numba" if bearing == "pf-numba" else "numpy"
-    overrides = {
-        "controller.bearing": bearing.partition("-")[0],
+    estimator = bearing.removeprefix("anchored-")
+    overrides: dict[str, object] = {
+        "controller.bearing": "oracle" if estimator == "oracle" else "pf",
         "controller.bearing_max_neighbours": cap,
-        "controller.pf_kernel": kernel,
+        "controller.pf_kernel": "numba" if estimator.endswith("numba") else "numpy",
     }
+    if estimator != bearing:
+        overrides |= ANCHORED
+        overrides["controller.anchor_inward_bearings"] = estimator == "inward"
     sc = scen.load("office").with_overrides(**overrides)
     ctl = Controller(sc.controller, 999, 1, sc.dt_s)
     obs = observations(k, repeats + 50)

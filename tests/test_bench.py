@@ -52,6 +52,18 @@ def test_agent_step_writes_both_20_neighbour_medians(tmp_path: Path) -> None:
 
 
 @pytest.mark.e2e
+def test_agent_step_times_the_anchored_line_with_and_without_the_filter(tmp_path: Path) -> None:
+    out = tmp_path / "anchored.json"
+    bench(
+        "agent_step.py", "--repeats", "5", "--bearings", "anchored-pf-numba", "anchored-inward",
+        "--json", str(out),
+    )  # fmt: skip
+    figures = json.loads(out.read_text())
+    for key in ("anchored_pf_numba_20_neighbours_us", "anchored_inward_20_neighbours_us"):
+        positive(figures, key)
+
+
+@pytest.mark.e2e
 def test_world_step_writes_office_20_and_open_1000(tmp_path: Path) -> None:
     out = tmp_path / "world.json"
     bench("world_step.py", "--ticks", "3", "--cases", "office:20", "open:1000", "--json", str(out))
