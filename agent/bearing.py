@@ -83,7 +83,7 @@ def make_estimator(
 ) -> BearingEstimator:
     """The estimator ``config.bearing`` names (none with ``anchor_inward_bearings``)."""
     if config.anchor_inward_bearings:
-        return InwardBearings(config.anchor_inward_trail_m)
+        return InwardBearings()
     if config.bearing == "oracle":
         return OracleBearings(config.oracle_noise_deg, rng)
     return ParticleBearings(

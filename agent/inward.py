@@ -19,13 +19,7 @@ at a time in id order (:mod:`agent.release`), so a robot's lower ids are, mostly
 placed between it and the base: behind it, towards where it started. Odometry drifts metres
 over a run; the direction it gives is still inwards over the tens of metres that matter.
 
-With ``anchor_inward_trail_m`` = D, "back" is the point D metres behind along the robot's own
-loop-cut trail (:class:`agent.behaviours.homing.Trail`) instead of the start: the way it came,
-not the straight line to where it began, so a robot that turned a corner is pushed on along its
-path and pulled back round the corner, not into the wall between it and its start.
-
-Reads: ``Observation.odometry`` only. Parameters: ``anchor_inward_bearings``,
-``anchor_inward_trail_m``.
+Reads: ``Observation.odometry`` only. Parameters: ``anchor_inward_bearings``.
 """
 
 from __future__ import annotations
@@ -42,19 +36,11 @@ from common.messages import Observation
 class InwardBearings:
     """The bearing estimator of the rule above: ``update(obs, present) -> {id: bearing rad}``."""
 
-    def __init__(self, trail_m: float | None = None) -> None:
-        # the dead-reckoned pose since the start, and with trail_m its loop-free way back
-        self._trail = Trail(cut_loops=trail_m is not None)
-        self._trail.clear()
-        self._back_m = trail_m
+    def __init__(self) -> None:
+        self._pose = Trail()  # the dead-reckoned pose since the start (its crumbs unused)
 
     def update(self, obs: Observation, present: Collection[int]) -> dict[int, float]:
-        trail = self._trail
-        trail.move(*obs.odometry)
-        x, y, theta = trail.pose
-        behind = None if self._back_m is None else trail.back(self._back_m)
-        if behind is not None:  # the pose relative to the point D behind
-            x, y = x - behind[0], y - behind[1]
-        out = outward_bearing((x, y, theta))
+        self._pose.move(*obs.odometry)
+        out = outward_bearing(self._pose.pose)
         inward = math.pi if out is None else wrap(out + math.pi)
         return dict.fromkeys(present, inward)

@@ -353,14 +353,6 @@ class ControllerConfig(_Frozen):
         "filter runs. For channels with static shadowing, where the filter's bearings are near "
         "random (agent/inward.py)",
     )
-    anchor_inward_trail_m: float | None = Field(
-        None,
-        gt=0,
-        le=400,
-        description="with anchor_inward_bearings: the lower ids lie towards the point this many "
-        "metres back along the robot's own loop-cut trail, not its start point (agent/inward.py; "
-        "None: the start)",
-    )
     anchor_leaf_explore: bool = Field(
         False,
         description="anchored: a robot at rest that hears no higher id at or above the link "
@@ -435,8 +427,6 @@ class ControllerConfig(_Frozen):
                 "anchor_disperse_from_lower and anchor_aggregate_to_lower: only lower ids lie "
                 "towards the start"
             )
-        if self.anchor_inward_trail_m is not None and not self.anchor_inward_bearings:
-            raise ValueError("anchor_inward_trail_m needs anchor_inward_bearings = true")
         if self.anchor_inward_bearings and self.anchor_pass_cone_deg is not None:
             raise ValueError(
                 "anchor_pass_cone_deg cannot go with anchor_inward_bearings: the newest lower id "

@@ -98,26 +98,3 @@ def test_inward_bearings_need_both_forces_from_lower_ids(config: dict[str, objec
 def test_inward_bearings_and_the_passing_cone_exclude_each_other() -> None:
     with pytest.raises(ValueError, match="cannot go with anchor_inward_bearings"):
         _config(anchor_follow_newest=True, anchor_pass_cone_deg=60.0)
-
-
-def test_with_a_trail_distance_the_way_back_is_along_the_path_not_the_straight_line() -> None:
-    start, path = InwardBearings(), InwardBearings(trail_m=5.0)
-    odometry = [(0.1, 0.0, 0.0)] * 60 + [(0.0, 0.0, math.pi / 2)] + [(0.1, 0.0, 0.0)] * 120
-    for tick, odo in enumerate(odometry):  # 6 m along +x, a left turn, 12 m along +y
-        by_start = start.update(_obs(tick, odo, {}), [3])
-        by_path = path.update(_obs(tick, odo, {}), [3])
-    assert abs(by_path[3]) == pytest.approx(math.pi, abs=1e-6)  # straight back down the corridor
-    assert by_start[3] == pytest.approx(math.atan2(-12.0, -6.0) - math.pi / 2 + 2.0 * math.pi)
-
-
-def test_a_short_trail_points_back_to_the_start() -> None:
-    est = InwardBearings(trail_m=50.0)
-    for tick in range(40):  # 4 m along +x: less trail than 50 m, so the start is the point
-        bearings = est.update(_obs(tick, (0.1, 0.0, 0.0), {}), [1])
-    assert abs(bearings[1]) == pytest.approx(math.pi, abs=1e-6)
-
-
-def test_a_trail_distance_needs_inward_bearings() -> None:
-    with pytest.raises(ValueError, match="anchor_inward_trail_m needs anchor_inward_bearings"):
-        ControllerConfig(anchor_inward_trail_m=10.0)
-    assert _config(anchor_inward_trail_m=10.0).anchor_inward_trail_m == 10.0

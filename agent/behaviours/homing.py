@@ -83,13 +83,6 @@ class Trail:
         """The breadcrumb homing steers at (the newest), or None when there is none."""
         return self._crumbs[-1] if self._crumbs else None
 
-    def back(self, distance_m: float) -> tuple[float, float] | None:
-        """The breadcrumb about ``distance_m`` of trail behind the newest (the oldest if the
-        trail is shorter), or None when there is none."""
-        if not self._crumbs:
-            return None
-        return self._crumbs[max(0, len(self._crumbs) - 1 - round(distance_m / SPACING_M))]
-
     def skip(self) -> None:
         """Give up the newest breadcrumb (:mod:`agent.detour`: it lies in a wall)."""
         if self._crumbs:
