@@ -54,6 +54,7 @@ from agent.behaviours import (
     RANDOM_WALK,
     STOP,
     WALL_FOLLOWING,
+    WAY_OUT,
     Neighbour,
     Output,
     Vector,
@@ -67,6 +68,7 @@ from agent.chain import newest_lower
 from agent.neighbours import Ranked
 from agent.passing import pass_newest
 from agent.settling import Settling
+from agent.way_out import WayOut
 from common.scenario import ControllerConfig
 
 BS0 = "BS0"
@@ -146,6 +148,10 @@ class BehaviourSets:
         self.wall_follower = WallFollower(config, rng, dt)
         self._avoiding = False
         self._detouring = False
+        # a blocked push outwards follows the wall (anchor_way_out_s, agent/way_out.py)
+        out_s = config.anchor_way_out_s
+        self._way_out = WayOut(out_s, dt) if anchored and out_s > 0 else None
+        self._leaving = False  # the wall-follower runs for the way out
 
     def enter(self, behaviour_set: str, inputs: Inputs) -> None:
         """Called on a set change: BS2 starts a new wall-following episode; BS1 starts fresh.
@@ -154,6 +160,9 @@ class BehaviourSets:
         should act on it at once, not finish wandering.
         """
         self.settling.resting = False
+        self._leaving = False
+        if self._way_out is not None:
+            self._way_out.reset()
         if behaviour_set == BS2:
             self.wall_follower.start(inputs.proximity, inputs.proximity_max_m)
         elif behaviour_set == BS1:
@@ -209,6 +218,10 @@ class BehaviourSets:
         follow = self._detour(inputs)
         ca = self._avoid(inputs)
         home = inputs.home
+        way_out = self._way_out
+        if way_out is not None and (walk is not None or home is not None or follow is not None):
+            way_out.reset()
+            self._leaving = False
         if walk is None and home is None and follow is None:
             # the forces can matter only here (they rank below homing and random-walk), and
             # they are pure: dispersion is computed only when aggregation is inactive
@@ -222,6 +235,11 @@ class BehaviourSets:
             if force is None:
                 away = _below(neighbours, self._disperse_below)
                 name, force = DISPERSION, dispersion(away, s_d, cfg.m_d, c, rule, sat)
+                if way_out is not None:
+                    name, force = self._leave(way_out, force, inputs)
+            elif way_out is not None:
+                way_out.reset()
+                self._leaving = False
             self.settling.resting = force is None
             if ca is not None:
                 return Decision(COLLISION_AVOIDANCE, ca, interrupted=force is not None)
@@ -236,6 +254,19 @@ class BehaviourSets:
         if home is not None:
             return Decision(HOMING, home)
         return Decision(RANDOM_WALK, walk)
+
+    def _leave(
+        self, way_out: WayOut, push: Vector | None, inputs: Inputs
+    ) -> tuple[str, Output | None]:
+        """Eq. 1's push, or the wall-follower while that push is blocked (agent/way_out.py)."""
+        assert inputs.pose is not None
+        if not way_out.update(push is not None, inputs.pose):
+            self._leaving = False
+            return DISPERSION, push
+        if not self._leaving:
+            self.wall_follower.start(inputs.proximity, inputs.proximity_max_m)
+            self._leaving = True
+        return WAY_OUT, self.wall_follower.step(inputs.proximity, inputs.dtheta)
 
     def _towards(self, neighbours: Sequence[Neighbour], inputs: Inputs) -> Sequence[Neighbour]:
         """Aggregation's neighbours: all, the lower ids, or the newest lower id at the floor."""

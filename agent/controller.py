@@ -71,6 +71,8 @@ class Controller:
         # with anchor_pass_cone_deg as well, whose pose and leaf verdict count (agent/passing.py)
         passing = newest and config.anchor_pass_cone_deg is not None
         self._passing_of = mode if isinstance(mode, Anchoring) and passing else None
+        # whose dead-reckoned pose the way out and passing read (agent/way_out.py)
+        self._pose_of = mode if isinstance(mode, Anchoring) and mode.enabled else None
         self._lower_only = config.bearing_lower_ids_only
         self._heading = 0.0
         self._set = BS1
@@ -148,7 +150,7 @@ class Controller:
                 home,
                 tether.detouring,
                 self._levels_of.levels if self._levels_of is not None else None,
-                passing.trail.pose if passing is not None else None,
+                self._pose_of.trail.pose if self._pose_of is not None else None,
                 passing is not None and passing.leaf,
             ),
         )

@@ -371,6 +371,14 @@ class ControllerConfig(_Frozen):
         description="anchored: a retreat blocked for 10 s follows the wall for up to this long "
         "(agent/detour.py; 0: off)",
     )
+    anchor_way_out_s: float = Field(
+        0.0,
+        ge=0,
+        le=3600,
+        description="anchored, with anchor_disperse_from_lower: a push outwards (eq. 1) that "
+        "gets no farther from the robot's start for 10 s follows the wall for up to this long, "
+        "until it is 1 m farther out (agent/way_out.py; 0: off)",
+    )
     bearing_lower_ids_only: bool = Field(
         False,
         description="anchored, with anchor_disperse_from_lower and anchor_aggregate_to_lower: "
@@ -426,6 +434,13 @@ class ControllerConfig(_Frozen):
                 "anchor_inward_bearings needs exploration = 'anchored' with "
                 "anchor_disperse_from_lower and anchor_aggregate_to_lower: only lower ids lie "
                 "towards the start"
+            )
+        if self.anchor_way_out_s > 0 and not (
+            self.exploration == "anchored" and self.anchor_disperse_from_lower
+        ):
+            raise ValueError(
+                "anchor_way_out_s needs exploration = 'anchored' with anchor_disperse_from_lower: "
+                "only a push away from the routers before a robot is a push outwards"
             )
         if self.anchor_inward_bearings and self.anchor_pass_cone_deg is not None:
             raise ValueError(

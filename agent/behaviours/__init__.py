@@ -19,6 +19,7 @@ AGGREGATION = "aggregation"
 WALL_FOLLOWING = "wall-following"
 HOMING = "homing"  # beyond the paper: agent/behaviours/homing.py
 DETOUR = "detour"  # beyond the paper: wall-following round a blocked retreat (agent/detour.py)
+WAY_OUT = "way-out"  # beyond the paper: wall-following round a blocked push (agent/way_out.py)
 PASSING = "passing"  # beyond the paper: past the newest lower id, outwards (agent/passing.py)
 STOP = "stop"  # BS1 with no behaviour active: the robot rests by choice
 
