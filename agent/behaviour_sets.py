@@ -151,6 +151,7 @@ class BehaviourSets:
         # a blocked push outwards follows the wall (anchor_way_out_s, agent/way_out.py)
         out_s = config.anchor_way_out_s
         self._way_out = WayOut(out_s, dt) if anchored and out_s > 0 else None
+        self._way_out_leaves = config.anchor_way_out_leaves_only
         self._leaving = False  # the wall-follower runs for the way out
 
     def enter(self, behaviour_set: str, inputs: Inputs) -> None:
@@ -260,7 +261,8 @@ class BehaviourSets:
     ) -> tuple[str, Output | None]:
         """Eq. 1's push, or the wall-follower while that push is blocked (agent/way_out.py)."""
         assert inputs.pose is not None
-        if not way_out.update(push is not None, inputs.pose):
+        pushed = push is not None and (inputs.leaf or not self._way_out_leaves)
+        if not way_out.update(pushed, inputs.pose):
             self._leaving = False
             return DISPERSION, push
         if not self._leaving:

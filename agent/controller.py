@@ -68,10 +68,8 @@ class Controller:
         # with anchor_follow_newest, whose link levels pick the newest (agent/chain.py)
         newest = config.anchor_follow_newest
         self._levels_of = mode if isinstance(mode, Anchoring) and newest else None
-        # with anchor_pass_cone_deg as well, whose pose and leaf verdict count (agent/passing.py)
-        passing = newest and config.anchor_pass_cone_deg is not None
-        self._passing_of = mode if isinstance(mode, Anchoring) and passing else None
-        # whose dead-reckoned pose the way out and passing read (agent/way_out.py)
+        # whose dead-reckoned pose and leaf verdict passing and the way out read
+        # (agent/passing.py, agent/way_out.py)
         self._pose_of = mode if isinstance(mode, Anchoring) and mode.enabled else None
         self._lower_only = config.bearing_lower_ids_only
         self._heading = 0.0
@@ -136,7 +134,6 @@ class Controller:
         if chosen == BS2 and self._set != BS2:
             tether.start_episode(smoothed)
         home = tether.direction(neighbours)
-        passing = self._passing_of
         inputs = _tuple_new(  # Inputs(...) without its Python-level __new__: the same tuple
             Inputs,
             (
@@ -151,7 +148,7 @@ class Controller:
                 tether.detouring,
                 self._levels_of.levels if self._levels_of is not None else None,
                 self._pose_of.trail.pose if self._pose_of is not None else None,
-                passing is not None and passing.leaf,
+                self._pose_of is not None and self._pose_of.leaf,
             ),
         )
         if chosen != self._set:

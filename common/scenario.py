@@ -379,6 +379,11 @@ class ControllerConfig(_Frozen):
         "gets no farther from the robot's start for 10 s follows the wall for up to this long, "
         "until it is 1 m farther out (agent/way_out.py; 0: off)",
     )
+    anchor_way_out_leaves_only: bool = Field(
+        False,
+        description="anchored, with anchor_way_out_s: only a leaf (no higher id heard at the "
+        "link floor, agent/leaf.py) takes the way out, so nobody's anchor leaves along a wall",
+    )
     bearing_lower_ids_only: bool = Field(
         False,
         description="anchored, with anchor_disperse_from_lower and anchor_aggregate_to_lower: "
