@@ -65,7 +65,8 @@ distance), ``anchor_margin_sigmas``, ``anchor_margin_min_db``, ``anchor_hysteres
 ``anchor_reception_window_ticks``, ``anchor_disperse_from_lower`` and
 ``anchor_aggregate_to_lower`` (applied in :mod:`agent.behaviour_sets`), ``anchor_detour_s``
 (:mod:`agent.detour`), ``anchor_leaf_explore`` and ``anchor_bs2_leaves_only``
-(:mod:`agent.leaf`), ``anchor_follow_newest`` (:mod:`agent.chain`).
+(:mod:`agent.leaf`), ``anchor_follow_newest`` (:mod:`agent.chain`), ``anchor_way_out_s`` and
+``anchor_way_out_leaves_only`` (:mod:`agent.way_out`).
 """
 
 from __future__ import annotations

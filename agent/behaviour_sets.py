@@ -21,7 +21,9 @@ BS2: collision-avoidance > wall-following.
 With ``anchor_disperse_from_lower`` (anchored mode), dispersion's eq. 1 sums over the lower ids
 only instead of every neighbour; with ``anchor_aggregate_to_lower``, aggregation's eq. 2 does
 (:mod:`agent.anchoring`); with ``anchor_follow_newest`` as well, eq. 2 pulls towards the highest
-of those ids whose link level is at the link floor alone (:mod:`agent.chain`).
+of those ids whose link level is at the link floor alone (:mod:`agent.chain`); with
+``anchor_way_out_s``, wall-following takes eq. 1's place while its push outwards is blocked
+(:mod:`agent.way_out`).
 
 Each decision also tells acquiescence whether BS1 was positioning the robot (aggregation or
 dispersion won) or was trying to and got overruled by collision-avoidance. Entering BS2

@@ -15,7 +15,7 @@ r its dead-reckoned distance from its own start point:
 Why. With inward bearings (:mod:`agent.inward`) eq. 1 pushes straight away from the start, so a
 robot in a room whose far wall faces outwards presses against that wall: collision-avoidance
 and dispersion take turns and it goes nowhere. On hospital tuning floor 9 (kind channel, the
-session 25 line) seven of the twenty robots spent 60-85 % of the second half of the run in
+session 25 line) seven of the twenty robots spent 57-85 % of the last 5,000 s of the run in
 dispersion or collision-avoidance, the network's tip among them, pressed against one wall from
 3,600 s to the end (docs/results.md, session 26). BS2's wall-following is the paper's way out
 of a room, but it starts only once acquiescence has built up, runs its fixed 40 s whether or
@@ -23,9 +23,15 @@ not the robot got out, and then BS1 pushes the robot back against the same wall.
 wall until the goal is closer and then leaving it is the Bug family's rule (Lumelsky &
 Stepanov), as in :mod:`agent.detour` for a blocked retreat; here the goal is "farther out".
 
+Leaves only (``anchor_way_out_leaves_only``): only a robot that hears no higher id at the link
+floor (:mod:`agent.leaf`) counts as pushed. A router that others are anchored to and that
+leaves along a wall drags their links with it; on tuning floor 2 (a warehouse, kind) the rule
+for everyone ended with half the routers cut off along the outer wall, for leaves only with
+all connected (docs/results.md, session 26).
+
 Reads: the dead-reckoned pose (:class:`agent.behaviours.homing.Trail` of
-:class:`agent.anchoring.Anchoring`, from ``Observation.odometry``). Parameters:
-``anchor_way_out_s`` (0: off).
+:class:`agent.anchoring.Anchoring`, from ``Observation.odometry``) and its leaf verdict.
+Parameters: ``anchor_way_out_s`` (0: off), ``anchor_way_out_leaves_only``.
 """
 
 from __future__ import annotations

@@ -447,6 +447,8 @@ class ControllerConfig(_Frozen):
                 "anchor_way_out_s needs exploration = 'anchored' with anchor_disperse_from_lower: "
                 "only a push away from the routers before a robot is a push outwards"
             )
+        if self.anchor_way_out_leaves_only and self.anchor_way_out_s == 0:
+            raise ValueError("anchor_way_out_leaves_only needs anchor_way_out_s > 0")
         if self.anchor_inward_bearings and self.anchor_pass_cone_deg is not None:
             raise ValueError(
                 "anchor_pass_cone_deg cannot go with anchor_inward_bearings: the newest lower id "

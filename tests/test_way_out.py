@@ -82,9 +82,13 @@ def test_config_needs_the_anchored_mode_with_dispersion_from_lower_ids() -> None
         ControllerConfig(exploration="anchored", anchor_way_out_s=30)
     with pytest.raises(ValidationError, match="anchor_way_out_s needs"):
         ControllerConfig(anchor_disperse_from_lower=True, anchor_way_out_s=30)
+    with pytest.raises(ValidationError, match="anchor_way_out_leaves_only needs"):
+        ControllerConfig(anchor_way_out_leaves_only=True)
 
 
-def _pushed_out(seed: int, way_out_s: float, seconds: float) -> tuple[float, set[str]]:
+def _pushed_out(
+    seed: int, way_out_s: float, seconds: float, leaves_only: bool = False, leaf: bool = True
+) -> tuple[float, set[str]]:
     """The lowest y reached (the door leads below y = 0) and the behaviours that won.
 
     The robot started at (-6, 6): outwards is straight down, into the room's bottom wall. Its
@@ -97,11 +101,12 @@ def _pushed_out(seed: int, way_out_s: float, seconds: float) -> tuple[float, set
         anchor_aggregate_to_lower=True,
         anchor_inward_bearings=True,
         anchor_way_out_s=way_out_s,
+        anchor_way_out_leaves_only=leaves_only,
     )
     sets = BehaviourSets(cfg, np.random.default_rng(seed), world.dt, robot_id=2)
-    s_a, s_d, _ = cfg.thresholds_dbm()
+    _, s_d, s_rw = cfg.thresholds_dbm()
     close = s_d + 0.5
-    assert close < cfg.thresholds_dbm()[2]  # not so close that random-walk takes over
+    assert close < s_rw  # not so close that random-walk takes over
     bearings = InwardBearings()
     pose = Trail()
     pose.x, pose.y, pose.theta = 0.0, -5.0, -math.pi / 2  # 5 m below the start, facing away
@@ -122,6 +127,7 @@ def _pushed_out(seed: int, way_out_s: float, seconds: float) -> tuple[float, set
             world.bumper,
             neighbours,
             pose=pose.pose,
+            leaf=leaf,
         )
         decision = sets.run(BS1, inputs)
         won.add(decision.behaviour)
@@ -138,3 +144,10 @@ def test_a_push_into_a_wall_gets_round_it_through_the_door() -> None:
     # without the way out, eq. 1 holds the robot against the wall, above the door's sill
     lowest, won = _pushed_out(0, way_out_s=0.0, seconds=300.0)
     assert lowest > -0.5 and DISPERSION in won and WAY_OUT not in won
+
+
+def test_with_leaves_only_an_anchor_stays_and_a_leaf_gets_out() -> None:
+    lowest, won = _pushed_out(0, way_out_s=30.0, seconds=300.0, leaves_only=True, leaf=False)
+    assert lowest > -0.5 and WAY_OUT not in won  # someone is anchored to it: it holds
+    runs = [_pushed_out(s, 30.0, 300.0, leaves_only=True, leaf=True) for s in range(3)]
+    assert sum(y < -1.0 for y, _ in runs) >= 2, [y for y, _ in runs]
