@@ -163,9 +163,7 @@ class BehaviourSets:
         should act on it at once, not finish wandering.
         """
         self.settling.resting = False
-        self._leaving = False
-        if self._way_out is not None:
-            self._way_out.reset()
+        self._let_go()
         if behaviour_set == BS2:
             self.wall_follower.start(inputs.proximity, inputs.proximity_max_m)
         elif behaviour_set == BS1:
@@ -223,8 +221,7 @@ class BehaviourSets:
         home = inputs.home
         way_out = self._way_out
         if way_out is not None and (walk is not None or home is not None or follow is not None):
-            way_out.reset()
-            self._leaving = False
+            self._let_go()
         if walk is None and home is None and follow is None:
             # the forces can matter only here (they rank below homing and random-walk), and
             # they are pure: dispersion is computed only when aggregation is inactive
@@ -241,8 +238,7 @@ class BehaviourSets:
                 if way_out is not None:
                     name, force = self._leave(way_out, force, inputs)
             elif way_out is not None:
-                way_out.reset()
-                self._leaving = False
+                self._let_go()
             self.settling.resting = force is None
             if ca is not None:
                 return Decision(COLLISION_AVOIDANCE, ca, interrupted=force is not None)
@@ -271,6 +267,12 @@ class BehaviourSets:
             self.wall_follower.start(inputs.proximity, inputs.proximity_max_m)
             self._leaving = True
         return WAY_OUT, self.wall_follower.step(inputs.proximity, inputs.dtheta)
+
+    def _let_go(self) -> None:
+        """Eq. 1 does not push this tick: any way-out spell ends, its stall is forgotten."""
+        self._leaving = False
+        if self._way_out is not None:
+            self._way_out.reset()
 
     def _towards(self, neighbours: Sequence[Neighbour], inputs: Inputs) -> Sequence[Neighbour]:
         """Aggregation's neighbours: all, the lower ids, or the newest lower id at the floor."""
