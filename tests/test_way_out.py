@@ -43,7 +43,7 @@ def test_blocked_for_stall_s_follows_the_wall_until_farther_out() -> None:
     assert not way_out.update(True, (0.0, 5.0 + LEAVE_M + 0.01, 0.0))
 
 
-def test_sliding_sideways_along_the_wall_is_no_progress() -> None:
+def test_sliding_along_a_wall_counts_only_the_distance_it_gains() -> None:
     way_out = WayOut(30.0, DT)
     slide = [way_out.update(True, (0.1 * k, 5.0, 0.0)) for k in range(STALL + 1)]
     # 2 m along a wall 5 m out gains 0.4 m of distance: more than PROGRESS_M only once
