@@ -459,11 +459,13 @@ def test_lockstep_over_a_lossy_delayed_link_equals_inproc(net: Net) -> None:
     run_args = ("--scenario", "office", "--max-time", str(LOCKSTEP_MAX_T))
     ref = _inproc(net, "ref", *run_args)
     clean, _ = net.run(*run_args)
+    # late commands first: a tick stepped without a robot's answer is why a run would differ
+    assert clean.result["late_commands"] == 0, clean.result["late_commands"]
     _same_run(net, clean.result, ref, "ref")
     net.add_loss(LOSS)
     bad, _ = net.run(*run_args, delayed=True)
+    assert bad.result["late_commands"] == 0, bad.result["late_commands"]
     _same_run(net, bad.result, ref, "ref")
-    assert clean.result["late_commands"] == 0 and bad.result["late_commands"] == 0
     drops = net.loss_counters()
     assert all(dropped > 0 for _, dropped in drops.values()), drops
     _figures(
