@@ -38,9 +38,11 @@ from __future__ import annotations
 
 import math
 
-STALL_S = 10.0  # pushed outwards this long without getting farther out: blocked
-PROGRESS_M = 0.25  # farther out by this much is progress
-LEAVE_M = 1.0  # the spell ends once the robot is this much farther out than where it began
+# the detour's stall and leave figures, read here as "farther out": STALL_S pushed without
+# PROGRESS_M of progress is blocked; the spell ends LEAVE_M farther out than where it began
+from agent.detour import LEAVE_M, PROGRESS_M, STALL_S
+
+__all__ = ["LEAVE_M", "PROGRESS_M", "STALL_S", "WayOut"]
 
 
 class WayOut:
