@@ -66,7 +66,7 @@ distance), ``anchor_margin_sigmas``, ``anchor_margin_min_db``, ``anchor_hysteres
 ``anchor_aggregate_to_lower`` (applied in :mod:`agent.behaviour_sets`), ``anchor_detour_s``
 (:mod:`agent.detour`), ``anchor_leaf_explore`` and ``anchor_bs2_leaves_only``
 (:mod:`agent.leaf`), ``anchor_follow_newest`` (:mod:`agent.chain`), ``anchor_way_out_s`` and
-``anchor_way_out_leaves_only`` (:mod:`agent.way_out`).
+``anchor_way_out_leaves_only`` (:mod:`agent.way_out`), ``anchor_cliff_s`` (:mod:`agent.cliff`).
 """
 
 from __future__ import annotations
@@ -77,6 +77,7 @@ from enum import Enum
 
 from agent.behaviours import Neighbour, Vector
 from agent.behaviours.homing import Trail
+from agent.cliff import Cliffs
 from agent.detour import Detour
 from agent.leaf import is_leaf
 from agent.link_margin import LinkMargins
@@ -125,6 +126,8 @@ class Anchoring:
         self.homing: Retreat | None = None
         self.detour = Detour(config.anchor_detour_s, dt)
         self.detouring = False  # the retreat follows a wall this tick (agent/detour.py)
+        self.cliffs = Cliffs(config.anchor_cliff_s, dt)
+        self.at_cliff = False  # eq. 1 rests here: a retreat started nearby (agent/cliff.py)
         # each lower id's level this tick: smoothed RSSI capped by its reception share
         self.levels: dict[int, float] = {}
 
@@ -146,14 +149,19 @@ class Anchoring:
         self.levels = {n: level(n, s) for n, s in smoothed.items() if n < k}
         self.leaf = is_leaf(k, smoothed, self.floor_dbm)
         floor, margin = self.floor_dbm, self.margins.margin
-        self.anchors = tuple(sorted(n for n, s in self.levels.items() if s >= floor + margin(n)))
         need = self._need
+        was_anchored = len(self.anchors) >= need
+        self.anchors = tuple(sorted(n for n, s in self.levels.items() if s >= floor + margin(n)))
         if self.homing is not None:
             restore = self._hysteresis
             if sum(s >= floor + margin(n) + restore for n, s in self.levels.items()) >= need:
                 self.homing = None
         elif len(self.anchors) < need:
             self.homing = Retreat.WEAK if self.levels else Retreat.LOST
+            if was_anchored:  # not at the start, before any link is known
+                self.cliffs.mark(*self.trail.pose[:2])
+        # a leaf's fall cuts off nobody else: it may go on probing the edge (agent/cliff.py)
+        self.at_cliff = self.cliffs.at_cliff(*self.trail.pose[:2]) and not self.leaf
         return in_bs2 and self.homing is not None
 
     def linked(self) -> bool:

@@ -23,7 +23,8 @@ only instead of every neighbour; with ``anchor_aggregate_to_lower``, aggregation
 (:mod:`agent.anchoring`); with ``anchor_follow_newest`` as well, eq. 2 pulls towards the highest
 of those ids whose link level is at the link floor alone (:mod:`agent.chain`); with
 ``anchor_way_out_s``, wall-following takes eq. 1's place while its push outwards is blocked
-(:mod:`agent.way_out`).
+(:mod:`agent.way_out`); with ``anchor_cliff_s``, eq. 1 is inactive within 1 m of where a
+retreat started (:mod:`agent.cliff`).
 
 Each decision also tells acquiescence whether BS1 was positioning the robot (aggregation or
 dispersion won) or was trying to and got overruled by collision-avoidance. Entering BS2
@@ -96,6 +97,7 @@ class Inputs(NamedTuple):
     levels: Mapping[int, float] | None = None  # lower ids' link levels (agent/anchoring.py)
     pose: tuple[float, float, float] | None = None  # odometry since the start (agent/passing.py)
     leaf: bool = False  # no higher id heard at the link floor: nobody's anchor (agent/leaf.py)
+    cliff: bool = False  # a retreat started within 1 m: eq. 1 rests (agent/cliff.py)
 
 
 class Decision(NamedTuple):
@@ -233,7 +235,7 @@ class BehaviourSets:
             if force is None:
                 name, force = AGGREGATION, aggregation(towards, s_a, cfg.m_a, c, rule, sat)
             if force is None:
-                away = _below(neighbours, self._disperse_below)
+                away = () if inputs.cliff else _below(neighbours, self._disperse_below)
                 name, force = DISPERSION, dispersion(away, s_d, cfg.m_d, c, rule, sat)
                 if way_out is not None:
                     name, force = self._leave(way_out, force, inputs)

@@ -27,7 +27,7 @@ from agent.acquiescence import Acquiescence, Attempt
 from agent.anchoring import Anchoring
 from agent.bearing import make_estimator
 from agent.behaviour_sets import BS1, BS2, BehaviourSets, Inputs, choose_set
-from agent.behaviours import STOP
+from agent.behaviours import DISPERSION, STOP
 from agent.behaviours.random_walk import wrap
 from agent.motion import to_velocity
 from agent.neighbours import NeighbourTable, attended, ranked
@@ -149,6 +149,7 @@ class Controller:
                 self._levels_of.levels if self._levels_of is not None else None,
                 self._pose_of.trail.pose if self._pose_of is not None else None,
                 self._pose_of is not None and self._pose_of.leaf,
+                self._pose_of is not None and self._pose_of.at_cliff,
             ),
         )
         if chosen != self._set:
@@ -158,6 +159,8 @@ class Controller:
         decision = self._sets.run(chosen, inputs)
         velocity = to_velocity(decision.output, self.config)
         self._behaviour = decision.behaviour
+        if decision.behaviour == DISPERSION and self._pose_of is not None:
+            self._pose_of.cliffs.pushed()  # a retreat soon after marks a cliff (agent/cliff.py)
         if decision.interrupted:
             attempt = Attempt.INTERRUPTED
         elif decision.positioning:

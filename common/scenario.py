@@ -384,6 +384,14 @@ class ControllerConfig(_Frozen):
         description="anchored, with anchor_way_out_s: only a leaf (no higher id heard at the "
         "link floor, agent/leaf.py) takes the way out, so nobody's anchor leaves along a wall",
     )
+    anchor_cliff_s: float = Field(
+        0.0,
+        ge=0,
+        le=36_000,
+        description="anchored: where a retreat starts is marked for this long, and dispersion "
+        "(eq. 1) rests within 1 m of a mark, so a robot is not pushed back over the edge where "
+        "its anchor link fell away (agent/cliff.py; 0: off)",
+    )
     bearing_lower_ids_only: bool = Field(
         False,
         description="anchored, with anchor_disperse_from_lower and anchor_aggregate_to_lower: "
@@ -449,6 +457,10 @@ class ControllerConfig(_Frozen):
             )
         if self.anchor_way_out_leaves_only and self.anchor_way_out_s == 0:
             raise ValueError("anchor_way_out_leaves_only needs anchor_way_out_s > 0")
+        if self.anchor_cliff_s > 0 and self.exploration != "anchored":
+            raise ValueError(
+                "anchor_cliff_s needs exploration = 'anchored': only the anchored mode retreats"
+            )
         if self.anchor_inward_bearings and self.anchor_pass_cone_deg is not None:
             raise ValueError(
                 "anchor_pass_cone_deg cannot go with anchor_inward_bearings: the newest lower id "
