@@ -388,9 +388,10 @@ class ControllerConfig(_Frozen):
         0.0,
         ge=0,
         le=36_000,
-        description="anchored: where a retreat starts is marked for this long, and dispersion "
-        "(eq. 1) rests within 1 m of a mark, so a robot is not pushed back over the edge where "
-        "its anchor link fell away (agent/cliff.py; 0: off)",
+        description="anchored: where a retreat starts soon after eq. 1 moved the robot is "
+        "marked for this long, and eq. 1 rests within 1.5 m of a mark unless the robot is a "
+        "leaf, so a router is not pushed back over the edge where its anchor link fell away "
+        "(agent/cliff.py; 0: off)",
     )
     bearing_lower_ids_only: bool = Field(
         False,
