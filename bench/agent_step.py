@@ -10,6 +10,7 @@ bench/lockstep.py does for N >= 50): 99 neighbours is a robot in a bunched crowd
 ``pf_numba_*``; its kernels are loaded, or compiled, before the timing starts).
 ``anchored-pf-numba`` and ``anchored-inward`` are the anchored line of docs/results.md (session
 21's keys, ANCHORED below) with the numba filter and with ``anchor_inward_bearings`` (no filter);
+``anchored-line`` is session 27's whole line (LINE below: inward bearings, no filter);
 the benchmark robot's id is above every neighbour's, so all of them are its lower ids.
 
 ``--gap-ms G`` sleeps G ms before each timed step, as a robot's process waits between ticks
@@ -32,7 +33,7 @@ from common.messages import Observation
 
 NEIGHBOURS = (1, 5, 20, 50, 99)
 CAPPED = ((99, 12),)  # (neighbours, K)
-BEARINGS = ("pf", "oracle", "pf-numba", "anchored-pf-numba", "anchored-inward")
+BEARINGS = ("pf", "oracle", "pf-numba", "anchored-pf-numba", "anchored-inward", "anchored-line")
 ANCHORED = {  # session 21's line (docs/results.md)
     "controller.exploration": "anchored",
     "controller.anchor_disperse_from_lower": True,
@@ -41,6 +42,13 @@ ANCHORED = {  # session 21's line (docs/results.md)
     "controller.anchor_retreat_speed": 0.5,
     "controller.rest_hysteresis_db": 2.0,
     "controller.anchor_follow_newest": True,
+}
+LINE = {  # session 27's line: inward bearings, the detour, the way out for leaves, cliff edges
+    "controller.anchor_inward_bearings": True,
+    "controller.anchor_detour_s": 30.0,
+    "controller.anchor_way_out_s": 30.0,
+    "controller.anchor_way_out_leaves_only": True,
+    "controller.anchor_cliff_s": 1200.0,
 }
 
 
@@ -72,6 +80,8 @@ def bench(
     if estimator != bearing:
         overrides |= ANCHORED
         overrides["controller.anchor_inward_bearings"] = estimator == "inward"
+    if estimator == "line":
+        overrides |= LINE
     sc = scen.load("office").with_overrides(**overrides)
     ctl = Controller(sc.controller, 999, 1, sc.dt_s)
     obs = observations(k, repeats + 50)

@@ -56,11 +56,11 @@ def test_agent_step_times_the_anchored_line_with_and_without_the_filter(tmp_path
     out = tmp_path / "anchored.json"
     bench(
         "agent_step.py", "--repeats", "5", "--bearings", "anchored-pf-numba", "anchored-inward",
-        "--json", str(out),
+        "anchored-line", "--json", str(out),
     )  # fmt: skip
     figures = json.loads(out.read_text())
-    for key in ("anchored_pf_numba_20_neighbours_us", "anchored_inward_20_neighbours_us"):
-        positive(figures, key)
+    for name in ("anchored_pf_numba", "anchored_inward", "anchored_line"):
+        positive(figures, f"{name}_20_neighbours_us")
 
 
 @pytest.mark.e2e
