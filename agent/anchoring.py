@@ -127,7 +127,7 @@ class Anchoring:
         self.detour = Detour(config.anchor_detour_s, dt)
         self.detouring = False  # the retreat follows a wall this tick (agent/detour.py)
         self.cliffs = Cliffs(config.anchor_cliff_s, dt)
-        self.at_cliff = False  # eq. 1 rests here: a retreat started nearby (agent/cliff.py)
+        self.at_cliff = False  # eq. 1 rests here: a push ended in a retreat nearby (agent/cliff.py)
         # each lower id's level this tick: smoothed RSSI capped by its reception share
         self.levels: dict[int, float] = {}
 

@@ -23,8 +23,8 @@ only instead of every neighbour; with ``anchor_aggregate_to_lower``, aggregation
 (:mod:`agent.anchoring`); with ``anchor_follow_newest`` as well, eq. 2 pulls towards the highest
 of those ids whose link level is at the link floor alone (:mod:`agent.chain`); with
 ``anchor_way_out_s``, wall-following takes eq. 1's place while its push outwards is blocked
-(:mod:`agent.way_out`); with ``anchor_cliff_s``, eq. 1 is inactive within 1 m of where a
-retreat started (:mod:`agent.cliff`).
+(:mod:`agent.way_out`); with ``anchor_cliff_s``, eq. 1 is inactive, for a robot others are
+anchored to, within 1.5 m of where a push ended in a retreat (:mod:`agent.cliff`).
 
 Each decision also tells acquiescence whether BS1 was positioning the robot (aggregation or
 dispersion won) or was trying to and got overruled by collision-avoidance. Entering BS2
@@ -97,7 +97,7 @@ class Inputs(NamedTuple):
     levels: Mapping[int, float] | None = None  # lower ids' link levels (agent/anchoring.py)
     pose: tuple[float, float, float] | None = None  # odometry since the start (agent/passing.py)
     leaf: bool = False  # no higher id heard at the link floor: nobody's anchor (agent/leaf.py)
-    cliff: bool = False  # a retreat started within 1 m: eq. 1 rests (agent/cliff.py)
+    cliff: bool = False  # at a cliff's mark and not a leaf: eq. 1 rests (agent/cliff.py)
 
 
 class Decision(NamedTuple):
