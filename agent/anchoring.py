@@ -160,8 +160,9 @@ class Anchoring:
             self.homing = Retreat.WEAK if self.levels else Retreat.LOST
             if was_anchored:  # not at the start, before any link is known
                 self.cliffs.mark(*self.trail.pose[:2])
+        self.cliffs.tick()
         # a leaf's fall cuts off nobody else: it may go on probing the edge (agent/cliff.py)
-        self.at_cliff = self.cliffs.at_cliff(*self.trail.pose[:2]) and not self.leaf
+        self.at_cliff = not self.leaf and self.cliffs.at_cliff(*self.trail.pose[:2])
         return in_bs2 and self.homing is not None
 
     def linked(self) -> bool:

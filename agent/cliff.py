@@ -66,11 +66,13 @@ class Cliffs:
         if self.enabled and self._tick - self._pushed <= self._recent:
             self._marks.append((x, y, self._tick))
 
+    def tick(self) -> None:
+        """One tick on: forget the marks older than ``anchor_cliff_s``."""
+        if self.enabled:
+            self._tick += 1
+            oldest = self._tick - self._keep
+            self._marks = [m for m in self._marks if m[2] >= oldest]
+
     def at_cliff(self, x: float, y: float) -> bool:
-        """One tick on: forget old marks; True while within :data:`CLIFF_M` of a live one."""
-        if not self.enabled:
-            return False
-        self._tick += 1
-        oldest = self._tick - self._keep
-        marks = self._marks = [m for m in self._marks if m[2] >= oldest]
-        return any(math.hypot(x - mx, y - my) < CLIFF_M for mx, my, _ in marks)
+        """Within :data:`CLIFF_M` of a live mark."""
+        return any(math.hypot(x - mx, y - my) < CLIFF_M for mx, my, _ in self._marks)

@@ -24,14 +24,20 @@ from tests.miniworld import MiniWorld
 DT = 0.2
 
 
+def _next(cliffs: Cliffs, x: float, y: float) -> bool:
+    """One tick on, as the anchoring steps it; then whether (x, y) is at a cliff."""
+    cliffs.tick()
+    return cliffs.at_cliff(x, y)
+
+
 def test_a_mark_holds_within_cliff_m_for_keep_s_then_is_forgotten() -> None:
     cliffs = Cliffs(keep_s=10.0, dt=DT)
-    assert not cliffs.at_cliff(0.0, 0.0)
+    assert not _next(cliffs, 0.0, 0.0)
     cliffs.pushed()
     cliffs.mark(0.0, 0.0)
-    assert cliffs.at_cliff(0.9 * CLIFF_M, 0.0)
-    assert not cliffs.at_cliff(1.1 * CLIFF_M, 0.0)
-    held = [cliffs.at_cliff(0.0, 0.0) for _ in range(round(10.0 / DT))]
+    assert _next(cliffs, 0.9 * CLIFF_M, 0.0)
+    assert not _next(cliffs, 1.1 * CLIFF_M, 0.0)
+    held = [_next(cliffs, 0.0, 0.0) for _ in range(round(10.0 / DT))]
     assert all(held[:-2]) and not held[-1]  # 10 s of ticks from the mark, two of them above
 
 
@@ -39,7 +45,7 @@ def test_off_never_marks() -> None:
     cliffs = Cliffs(keep_s=0.0, dt=DT)
     cliffs.pushed()
     cliffs.mark(0.0, 0.0)
-    assert not cliffs.at_cliff(0.0, 0.0)
+    assert not _next(cliffs, 0.0, 0.0)
 
 
 def _config(**extra: object) -> ControllerConfig:
