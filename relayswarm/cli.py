@@ -820,13 +820,16 @@ def _run_suite(
     extra = {**(sets or {}), **({} if pf_kernel is None else {"controller.pf_kernel": pf_kernel})}
     suite_conditions = ex.with_overrides(ex.SUITES[suite], extra)
     try:
-        conditions = ex.select(suite_conditions, only)
-        if sets:  # an unknown key or a bad value fails here, not in every run
-            ex.check_scenarios(conditions)
         if radio is not None:
             from common.scenario import radio_preset
 
             radio_preset(radio)  # an unknown name: one line listing the known ones
+            # named for the channel they run in; `--only "... kind"` still picks them
+            suite_conditions = ex.in_channel(suite_conditions, radio)
+            only = tuple(ex.channel_label(w, radio) for w in only)
+        conditions = ex.select(suite_conditions, only)
+        if sets:  # an unknown key or a bad value fails here, not in every run
+            ex.check_scenarios(conditions)
     except ValueError as err:
         raise _usage(str(err)) from None
     label = "experiment" if suite == "paper" else f"experiment-{suite}"

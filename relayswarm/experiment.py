@@ -326,6 +326,38 @@ def with_overrides(
     return tuple(dataclasses.replace(c, overrides={**c.overrides, **extra}) for c in conditions)
 
 
+def in_channel(conditions: Iterable[Condition], radio: str) -> tuple[Condition, ...]:
+    """Every condition run in the ``radio`` preset (`experiment --radio`), named for it.
+
+    The channel a name or table title ends with ("generated anchored kind", "office, kind
+    channel") becomes ``radio``, or ``radio`` is added, so a table never names a channel its runs
+    were not in. Conditions that then coincide (a suite's own kind and measured-office rows of
+    one mode) are run once.
+    """
+    out: dict[str, Condition] = {}
+    for c in conditions:
+        moved = dataclasses.replace(
+            c,
+            name=channel_label(c.name, radio, f" {radio}"),
+            groups=tuple(channel_label(g, radio, f", {radio}") for g in c.groups),
+            radio=radio,
+        )
+        out.setdefault(moved.name, moved)
+    return tuple(out.values())
+
+
+def channel_label(text: str, radio: str, suffix: str = "") -> str:
+    """``text`` with the last channel it names (a `--radio` preset) made ``radio``, else
+    ``suffix`` added (`--only` filters: nothing)."""
+    from common.scenario import radio_presets
+
+    names = "|".join(map(re.escape, radio_presets()))
+    found = list(re.finditer(rf"\b(?:{names})\b", text))
+    if not found:
+        return text + suffix
+    return text[: found[-1].start()] + radio + text[found[-1].end() :]
+
+
 def scenario_ref(name: str) -> str:
     """A built-in scenario name, or the path of a scenario file shipped in relayswarm/scenarios."""
     from common.scenario import BUILTIN_SCENARIOS

@@ -18,6 +18,8 @@ from relayswarm.experiment import (
     _run_key,
     _slug,
     _zenoh_args,
+    channel_label,
+    in_channel,
     run_one,
     with_overrides,
 )
@@ -326,3 +328,37 @@ def test_pf_kernel_and_set_runs_are_not_reused_for_the_reference_kernel(tmp_path
     for bad, named in (("controller.nope=1", "controller.nope"), ("c", "KEY=VALUE")):
         r = relayswarm("experiment", "paper", "--set", bad, timeout=60)
         assert r.returncode == 2 and named in r.stderr, r.stderr
+
+
+def test_conditions_under_radio_are_named_for_the_channel_they_run_in() -> None:
+    moved = {c.name: c for c in in_channel(SUITES["connectivity"], "measured-office")}
+    gen = moved["generated anchored measured-office"]
+    assert gen.radio == "measured-office" and gen.seeds == tuple(range(101, 121))
+    assert gen.groups == ("connectivity: generated floors 101-120 (one run each), measured-office",)
+    assert moved["office anchored measured-office"].groups == (
+        "connectivity: office, measured-office channel",
+    )
+    assert "office anchored central killed measured-office" in moved  # no channel named: added
+    assert not any(re.search(r"\bkind\b", n) for n in moved)
+    # the suite's own kind and measured-office rows of one mode are one condition now
+    assert len(moved) == len(SUITES["connectivity"]) - 12
+    assert channel_label("generated anchored kind", "itu-office") == "generated anchored itu-office"
+    assert channel_label("anchored", "itu-office") == "anchored"  # an --only filter: unchanged
+
+
+@pytest.mark.e2e
+def test_an_experiment_under_radio_tabulates_its_runs_under_that_channel(tmp_path: Path) -> None:
+    out = tmp_path / "mo"
+    base = ("experiment", "tuning", "--runs", "1", "--max-time", "2", "--jobs", "1")
+    base += ("--radio", "measured-office", "--out", str(out))
+    r = relayswarm(*base, "--only", "tuning anchored kind", timeout=300)  # the suite's own name
+    assert r.returncode == 0, r.stderr[-3000:]
+    doc = json.loads((out / "results.json").read_text())
+    assert list(doc["conditions"]) == ["tuning anchored measured-office"]
+    key = json.loads(
+        (out / "runs" / "tuning_anchored_measured-office" / "s1" / "condition.json").read_text()
+    )
+    assert key["radio"] == "measured-office"
+    assert "tuning: generated floors 1-20 (one run each), measured-office" in r.stdout
+    r = relayswarm(*base, "--only", "tuning anchored measured-office", "--resume", timeout=300)
+    assert r.returncode == 0 and "reused the finished run" in r.stderr, r.stderr[-3000:]
