@@ -71,7 +71,8 @@ class Cliffs:
         if self.enabled:
             self._tick += 1
             oldest = self._tick - self._keep
-            self._marks = [m for m in self._marks if m[2] >= oldest]
+            while self._marks and self._marks[0][2] < oldest:  # marks are in the order made
+                del self._marks[0]
 
     def at_cliff(self, x: float, y: float) -> bool:
         """Within :data:`CLIFF_M` of a live mark."""
