@@ -342,7 +342,9 @@ def in_channel(conditions: Iterable[Condition], radio: str) -> tuple[Condition, 
             groups=tuple(channel_label(g, radio, f", {radio}") for g in c.groups),
             radio=radio,
         )
-        out.setdefault(moved.name, moved)
+        twin = out.setdefault(moved.name, moved)
+        if twin != moved:  # one name for two different things would drop one of them
+            raise ValueError(f"--radio {radio}: two different conditions named {moved.name!r}")
     return tuple(out.values())
 
 
