@@ -362,3 +362,16 @@ def test_an_experiment_under_radio_tabulates_its_runs_under_that_channel(tmp_pat
     assert "tuning: generated floors 1-20 (one run each), measured-office" in r.stdout
     r = relayswarm(*base, "--only", "tuning anchored measured-office", "--resume", timeout=300)
     assert r.returncode == 0 and "reused the finished run" in r.stderr, r.stderr[-3000:]
+
+
+def test_radio_refuses_to_merge_two_different_conditions_into_one_name() -> None:
+    kind, measured = [c for c in SUITES["connectivity"] if c.name.startswith("office paper ")][:2]
+    assert (kind.name, measured.name) == ("office paper kind", "office paper measured-office")
+    other = replace(measured, overrides={"controller.c": 3})
+    with pytest.raises(
+        ValueError, match="two different conditions named 'office paper itu-office'"
+    ):
+        in_channel((kind, other), "itu-office")
+    for suite in SUITES.values():  # no suite of ours has such a pair
+        for preset in ("kind", "measured-office", "itu-office"):
+            in_channel(suite, preset)
